@@ -1,0 +1,177 @@
+"""MCAP plumbing shared by scenario logs and rollout recordings.
+
+The python ``mcap`` reader fails in unhelpful ways on damaged input (``struct.error`` or
+``RecordLengthLimitExceeded`` deep in a generator). Everything here turns those into one
+:class:`McapFileError` that names the file and says what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class McapFileError(ValueError):
+    """A file cannot be read as the expected kind of MCAP.
+
+    Attributes:
+        path: The file.
+        problem: What is wrong, in words.
+    """
+
+    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+        super().__init__(f"{path}: {problem}")
+        self.path = Path(path)
+        self.problem = problem
+
+
+def json_bytes(data: Any) -> bytes:
+    """Compact, deterministic JSON (insertion-ordered keys, exact float repr, no NaN)."""
+    return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
+
+
+def json_schema(title: str, properties: dict[str, Any], required: list[str] | None = None) -> bytes:
+    """A JSON-schema document for a channel, as bytes."""
+    schema = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "required": required if required is not None else list(properties),
+    }
+    return json_bytes(schema)
+
+
+def check_container(path: str | os.PathLike) -> int:
+    """Reject empty, foreign and truncated files before the mcap reader sees them.
+
+    Returns:
+        The file size in bytes.
+
+    Raises:
+        McapFileError: If the file is missing, empty, not MCAP, or has no footer.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise McapFileError(path, "no such file")
+    size = path.stat().st_size
+    if size == 0:
+        raise McapFileError(path, "empty file (0 bytes); was the writer killed before its first flush?")
+    with path.open("rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            raise McapFileError(path, f"not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)")
+        if size < 2 * len(MCAP_MAGIC):
+            raise McapFileError(path, f"truncated MCAP file ({size} bytes, no footer)")
+        f.seek(size - len(MCAP_MAGIC))
+        if f.read() != MCAP_MAGIC:
+            raise McapFileError(path, f"truncated MCAP file ({size} bytes): it does not end with the footer magic")
+    return size
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One message with its channel's topic and schema name."""
+
+    topic: str
+    schema_name: str
+    log_time: int
+    data: bytes
+
+
+def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage]]:
+    """Read every message of a complete MCAP file in log-time order.
+
+    Returns:
+        (topic -> schema name, messages).
+
+    Raises:
+        McapFileError: On any container-level damage.
+    """
+    check_container(path)
+    try:
+        with Path(path).open("rb") as f:
+            reader = SeekingReader(f)
+            summary = reader.get_summary()
+            if summary is None:
+                raise McapFileError(path, "MCAP file has no summary section (not closed by its writer)")
+            topics = {ch.topic: _schema_name(summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()}
+            messages = [
+                RawMessage(channel.topic, _schema_name(schema), message.log_time, message.data)
+                for schema, channel, message in reader.iter_messages(log_time_order=True)
+            ]
+    except McapFileError:
+        raise
+    except (McapError, OSError, ValueError, EOFError, IndexError, KeyError) as err:
+        raise McapFileError(path, f"corrupt MCAP file ({type(err).__name__}: {err})") from None
+    except Exception as err:  # struct.error and friends: the mcap reader's own failures
+        raise McapFileError(path, f"corrupt MCAP file ({type(err).__name__}: {err})") from None
+    return topics, messages
+
+
+def salvage(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage], int]:
+    """Recover every message in complete records of a possibly truncated MCAP file.
+
+    A partially written chunk is lost as a whole (it is compressed), so recovery granularity
+    is one chunk.
+
+    Returns:
+        (topic -> schema name, messages in file order, bytes that could not be read).
+
+    Raises:
+        McapFileError: If the file is missing, empty or not MCAP at all.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise McapFileError(path, "no such file")
+    size = path.stat().st_size
+    if size == 0:
+        raise McapFileError(path, "empty file (0 bytes): nothing to recover")
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[RawMessage] = []
+    consumed = 0
+    with path.open("rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise McapFileError(path, "not an MCAP file: nothing to recover")
+        f.seek(0)
+        for record, end in _records(f):
+            consumed = end
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and record.channel_id in channels:
+                ch = channels[record.channel_id]
+                messages.append(RawMessage(ch.topic, _schema_name(schemas.get(ch.schema_id)), record.log_time, record.data))
+    topics = {ch.topic: _schema_name(schemas.get(ch.schema_id)) for ch in channels.values()}
+    return topics, messages, max(0, size - consumed)
+
+
+def _records(f) -> Iterator[tuple[Any, int]]:
+    """Yield (record, byte offset after it) until the stream ends or breaks."""
+    reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+    iterator = iter(reader.records)
+    while True:
+        try:
+            record = next(iterator)
+        except StopIteration:
+            return
+        except Exception:  # noqa: BLE001 - a damaged tail ends recovery; the caller reports the loss
+            return
+        yield record, f.tell()
+
+
+def _schema_name(schema: Schema | None) -> str:
+    return schema.name if schema is not None else ""
