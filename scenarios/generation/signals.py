@@ -1,0 +1,73 @@
+"""A cyclic traffic-light phase model (highway-env has no traffic lights)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from scenarios.types import LightState
+
+G, Y, R = LightState.GREEN, LightState.YELLOW, LightState.RED
+
+
+@dataclasses.dataclass(frozen=True)
+class SignalPlan:
+    """Fixed-time signal control of a junction.
+
+    Attributes:
+        groups: Light-group ids, in the order of each phase's states.
+        phases: (duration in s, state of every group) for each phase of the cycle.
+        offset: Seconds into the cycle at scene time t = 0.
+    """
+
+    groups: tuple[int, ...]
+    phases: tuple[tuple[float, tuple[LightState, ...]], ...]
+    offset: float
+
+    @property
+    def cycle(self) -> float:
+        """Cycle length in s."""
+        return float(sum(duration for duration, _ in self.phases))
+
+    def states_at(self, t: float) -> tuple[LightState, ...]:
+        """State of every group at scene time ``t``."""
+        within = (t + self.offset) % self.cycle
+        for duration, states in self.phases:
+            if within < duration - 1e-9:
+                return states
+            within -= duration
+        return self.phases[-1][1]
+
+    def state(self, group: int, t: float) -> LightState:
+        """State of one group at scene time ``t``."""
+        return self.states_at(t)[self.groups.index(group)]
+
+    def phase_start(self, index: int) -> float:
+        """Cycle time at which phase ``index`` starts."""
+        return float(sum(d for d, _ in self.phases[:index]))
+
+
+def two_group_plan(green: tuple[float, float], yellow: float = 4.0, all_red: float = 2.0) -> SignalPlan:
+    """Groups 0 and 1 alternate: green, yellow, all-red, then the other group."""
+    phases = (
+        (green[0], (G, R)),
+        (yellow, (Y, R)),
+        (all_red, (R, R)),
+        (green[1], (R, G)),
+        (yellow, (R, Y)),
+        (all_red, (R, R)),
+    )
+    return SignalPlan(groups=(0, 1), phases=phases, offset=0.0)
+
+
+def anchored(plan: SignalPlan, phase: int, elapsed: float) -> SignalPlan:
+    """The plan shifted so that at t = 0 phase ``phase`` has run for ``elapsed`` seconds."""
+    return dataclasses.replace(plan, offset=plan.phase_start(phase) + elapsed)
+
+
+def sample_states(plan: SignalPlan | None, times: np.ndarray) -> np.ndarray:
+    """(num_groups, num_steps) int8 states at ``times`` (an empty array without a plan)."""
+    if plan is None:
+        return np.zeros((0, len(times)), dtype=np.int8)
+    return np.array([[int(s) for s in plan.states_at(float(t))] for t in times], dtype=np.int8).T.copy()

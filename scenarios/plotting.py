@@ -1,0 +1,91 @@
+"""Pictures of scenarios: map, route, the expert drive and the tracks (matplotlib, headless)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.geometry import box_corners, rear_axle_to_center
+from scenarios.scenario import Scenario
+from scenarios.types import EGO, AgentType, AreaLayer, LightState
+
+AREA_COLORS = {AreaLayer.ROADBLOCK: "#d9d9d9", AreaLayer.INTERSECTION: "#c9d8e8", AreaLayer.CARPARK: "#e8dcc9"}
+AGENT_COLORS = {AgentType.VEHICLE: "#3b6fd8", AgentType.PEDESTRIAN: "#f08a1c", AgentType.BICYCLE: "#9a4fd6", AgentType.STATIC: "#7a7a7a"}
+LIGHT_COLORS = {LightState.GREEN: "#1bbf3a", LightState.YELLOW: "#f0c419", LightState.RED: "#e02020", LightState.UNKNOWN: "#888888"}
+
+
+def draw_map(ax, scenario: Scenario) -> None:
+    """Drivable areas, lane boundaries and centrelines, crosswalks."""
+    for area in scenario.roadmap.areas:
+        ring = np.vstack([area.polygon, area.polygon[:1]])
+        ax.fill(ring[:, 0], ring[:, 1], color=AREA_COLORS[area.layer], zorder=0, lw=0)
+    for lane in scenario.roadmap.lanes:
+        for line in (lane.left_boundary, lane.right_boundary):
+            ax.plot(line[:, 0], line[:, 1], color="white", lw=0.6, zorder=1)
+        ax.plot(lane.centerline[:, 0], lane.centerline[:, 1], color="#9ab", lw=0.4, ls="--", zorder=1)
+    for walk in scenario.roadmap.crosswalks:
+        ax.fill(walk.polygon[:, 0], walk.polygon[:, 1], color="white", alpha=0.7, zorder=1, hatch="///", lw=0)
+
+
+def draw_lights(ax, scenario: Scenario, step: int) -> None:
+    """Stop lines coloured by their group's state at ``step``."""
+    for line in scenario.roadmap.stop_lines:
+        state = scenario.lights.state_of(line.light_group, step)
+        ax.plot(line.points[:, 0], line.points[:, 1], color=LIGHT_COLORS[state], lw=3, zorder=3)
+
+
+def draw_boxes(ax, scenario: Scenario, step: int) -> None:
+    """Agents and the ego as boxes at ``step``."""
+    t = scenario.tracks
+    rows = np.flatnonzero(t.valid[:, step])
+    corners = box_corners(t.x[rows, step], t.y[rows, step], t.heading[rows, step], t.length[rows], t.width[rows])
+    for row, box in zip(rows, corners, strict=True):
+        ax.fill(box[:, 0], box[:, 1], color=AGENT_COLORS[AgentType(int(t.agent_type[row]))], zorder=4, alpha=0.9)
+    if scenario.ego.valid[step]:
+        state = scenario.ego.states[step]
+        c = rear_axle_to_center(state, EGO.rear_axle_to_center)
+        box = box_corners(c[0], c[1], state[2], EGO.length, EGO.width)
+        ax.fill(box[:, 0], box[:, 1], color="#f2d41c", ec="k", lw=0.8, zorder=5)
+
+
+def plot_scenario(scenario: Scenario, path: str | os.PathLike, *, step: int | None = None, radius: float = 70.0) -> Path:
+    """Save a top-down picture of ``scenario`` around the ego at ``step`` (default: current time).
+
+    Shows the map, the route centreline, the logged ego drive (past solid, future dashed),
+    agent tracks and boxes, light states and the stage-2 starts.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    step = scenario.current_index if step is None else step
+    fig, ax = plt.subplots(figsize=(8, 8))
+    draw_map(ax, scenario)
+    route = scenario.route.centerline
+    ax.plot(route[:, 0], route[:, 1], color="#2a9d8f", lw=1.5, alpha=0.6, zorder=2, label="route")
+    t = scenario.tracks
+    for row in range(t.num_agents):
+        valid = t.valid[row]
+        ax.plot(t.x[row, valid], t.y[row, valid], color=AGENT_COLORS[AgentType(int(t.agent_type[row]))], lw=0.6, alpha=0.5, zorder=2)
+    ego = scenario.ego.states[scenario.ego.valid]
+    past = scenario.ego.states[: step + 1][scenario.ego.valid[: step + 1]]
+    ax.plot(past[:, 0], past[:, 1], color="#d62828", lw=1.5, zorder=6, label="expert (past)")
+    ax.plot(ego[:, 0], ego[:, 1], color="#d62828", lw=1.0, ls="--", zorder=6, label="expert (log)")
+    for variant in scenario.variants:
+        ax.plot(*variant.ego_state[:2], marker="x", color="#6a040f", zorder=7)
+    draw_lights(ax, scenario, step)
+    draw_boxes(ax, scenario, step)
+    center = scenario.ego.states[step, :2] if scenario.ego.valid[step] else ego[-1, :2]
+    ax.set_xlim(center[0] - radius, center[0] + radius)
+    ax.set_ylim(center[1] - radius, center[1] + radius)
+    ax.set_aspect("equal")
+    ax.set_title(f"{scenario.id}  [{scenario.scenario_type.value}]  t = {scenario.timestamps[step]:+.1f} s\n{scenario.instruction}", fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return out
