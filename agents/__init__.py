@@ -1,0 +1,1 @@
+"""Drivers: the Agent protocol and registry, observation and trajectory types, baselines, Metis."""

@@ -1,0 +1,1 @@
+"""Judging: NAVSIM PDMS/EPDMS sub-metrics, aggregation, two-stage and closed-loop scoring."""

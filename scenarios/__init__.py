@@ -3,7 +3,7 @@
 Nothing here imports ``metrics``, ``agents`` or ``metis_eval``.
 """
 
-from scenarios.logs import EgoLog, TrafficLights, Tracks
+from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadMap, StopLine
 from scenarios.scenario import Route, Scenario, Stage2Variant, instruction_for
 from scenarios.types import (
@@ -13,8 +13,8 @@ from scenarios.types import (
     AreaLayer,
     Command,
     LightState,
-    SceneKind,
     ScenarioType,
+    SceneKind,
     StateIndex,
     VehicleParameters,
 )
@@ -40,8 +40,8 @@ __all__ = [
     "Stage2Variant",
     "StateIndex",
     "StopLine",
-    "TrafficLights",
     "Tracks",
+    "TrafficLights",
     "ValidationError",
     "VehicleParameters",
     "instruction_for",

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.logs import EgoLog, TrafficLights, Tracks
+from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadMap, StopLine
 from scenarios.scenario import Route, Stage2Variant
 from scenarios.types import AreaLayer
@@ -78,8 +78,12 @@ def lane_from_dict(data: Mapping[str, Any], field: str = "lane") -> Lane:
     return Lane(
         id=require(data, "id", f"{field}.id"),
         centerline=as_array(require(data, "centerline", f"{field}.centerline"), np.float64, f"{field}.centerline"),
-        left_boundary=as_array(require(data, "left_boundary", f"{field}.left_boundary"), np.float64, f"{field}.left_boundary"),
-        right_boundary=as_array(require(data, "right_boundary", f"{field}.right_boundary"), np.float64, f"{field}.right_boundary"),
+        left_boundary=as_array(
+            require(data, "left_boundary", f"{field}.left_boundary"), np.float64, f"{field}.left_boundary"
+        ),
+        right_boundary=as_array(
+            require(data, "right_boundary", f"{field}.right_boundary"), np.float64, f"{field}.right_boundary"
+        ),
         width=require(data, "width", f"{field}.width"),
         speed_limit=require(data, "speed_limit", f"{field}.speed_limit"),
         predecessors=tuple(require(data, "predecessors", f"{field}.predecessors")),
@@ -101,7 +105,13 @@ def roadmap_to_dict(roadmap: RoadMap) -> dict[str, Any]:
         "lanes": [lane_to_dict(lane) for lane in roadmap.lanes],
         "areas": [{"id": a.id, "layer": a.layer.value, "polygon": _floats(a.polygon)} for a in roadmap.areas],
         "stop_lines": [
-            {"id": s.id, "light_group": s.light_group, "lane_id": s.lane_id, "points": _floats(s.points), "s": float(s.s)}
+            {
+                "id": s.id,
+                "light_group": s.light_group,
+                "lane_id": s.lane_id,
+                "points": _floats(s.points),
+                "s": float(s.s),
+            }
             for s in roadmap.stop_lines
         ],
         "crosswalks": [{"id": c.id, "polygon": _floats(c.polygon)} for c in roadmap.crosswalks],
@@ -110,20 +120,30 @@ def roadmap_to_dict(roadmap: RoadMap) -> dict[str, Any]:
 
 def roadmap_from_dict(data: Mapping[str, Any], field: str = "map") -> RoadMap:
     """Decode a road map."""
-    lanes = tuple(lane_from_dict(d, f"{field}.lanes[{i}]") for i, d in enumerate(require(data, "lanes", f"{field}.lanes")))
+    lanes = tuple(
+        lane_from_dict(d, f"{field}.lanes[{i}]") for i, d in enumerate(require(data, "lanes", f"{field}.lanes"))
+    )
     areas = []
     for i, d in enumerate(require(data, "areas", f"{field}.areas")):
         f = f"{field}.areas[{i}]"
         layer = require(d, "layer", f"{f}.layer")
         if layer not in {a.value for a in AreaLayer}:
             raise ValidationError(f"{f}.layer", f"one of {[a.value for a in AreaLayer]}", describe(layer))
-        areas.append(MapArea(require(d, "id", f"{f}.id"), AreaLayer(layer), as_array(require(d, "polygon", f"{f}.polygon"), np.float64, f"{f}.polygon")))
+        areas.append(
+            MapArea(
+                require(d, "id", f"{f}.id"),
+                AreaLayer(layer),
+                as_array(require(d, "polygon", f"{f}.polygon"), np.float64, f"{f}.polygon"),
+            )
+        )
     stop_lines = tuple(
         StopLine(
             id=require(d, "id", f"{field}.stop_lines[{i}].id"),
             light_group=require(d, "light_group", f"{field}.stop_lines[{i}].light_group"),
             lane_id=require(d, "lane_id", f"{field}.stop_lines[{i}].lane_id"),
-            points=as_array(require(d, "points", f"{field}.stop_lines[{i}].points"), np.float64, f"{field}.stop_lines[{i}].points"),
+            points=as_array(
+                require(d, "points", f"{field}.stop_lines[{i}].points"), np.float64, f"{field}.stop_lines[{i}].points"
+            ),
             s=require(d, "s", f"{field}.stop_lines[{i}].s"),
         )
         for i, d in enumerate(require(data, "stop_lines", f"{field}.stop_lines"))
@@ -131,7 +151,11 @@ def roadmap_from_dict(data: Mapping[str, Any], field: str = "map") -> RoadMap:
     crosswalks = tuple(
         Crosswalk(
             id=require(d, "id", f"{field}.crosswalks[{i}].id"),
-            polygon=as_array(require(d, "polygon", f"{field}.crosswalks[{i}].polygon"), np.float64, f"{field}.crosswalks[{i}].polygon"),
+            polygon=as_array(
+                require(d, "polygon", f"{field}.crosswalks[{i}].polygon"),
+                np.float64,
+                f"{field}.crosswalks[{i}].polygon",
+            ),
         )
         for i, d in enumerate(require(data, "crosswalks", f"{field}.crosswalks"))
     )
@@ -265,7 +289,9 @@ def lights_from_dicts(steps: list[Mapping[str, Any]], num_steps: int) -> Traffic
             group_ids = ids
             states = np.full((ids.shape[0], num_steps), 3, dtype=np.int8)
         elif not np.array_equal(ids, group_ids):
-            raise ValidationError(f"{field}.group_ids", f"the same groups every step {group_ids.tolist()}", repr(ids.tolist()))
+            raise ValidationError(
+                f"{field}.group_ids", f"the same groups every step {group_ids.tolist()}", repr(ids.tolist())
+            )
         values = as_array(require(message, "states", f"{field}.states"), np.int8, f"{field}.states")
         if values.shape != ids.shape:
             raise ValidationError(f"{field}.states", f"{ids.shape[0]} states", f"shape {values.shape}")

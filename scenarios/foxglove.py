@@ -21,7 +21,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from scenarios.logs import TrafficLights, Tracks
+from scenarios.logs import Tracks, TrafficLights
 from scenarios.roadmap import RoadMap
 from scenarios.types import EGO, AgentType, LightState
 
@@ -95,17 +95,29 @@ def map_scene_update(roadmap: RoadMap, ns: int) -> SceneUpdate:
         entities.append(SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id=f"lane/{lane.id}", lines=lines))
     for line in roadmap.stop_lines:
         entities.append(
-            SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id=f"stop/{line.id}", lines=[polyline(line.points, (1, 1, 1, 0.9), 0.4)])
+            SceneEntity(
+                timestamp=stamp(ns),
+                frame_id=WORLD_FRAME,
+                id=f"stop/{line.id}",
+                lines=[polyline(line.points, (1, 1, 1, 0.9), 0.4)],
+            )
         )
     for walk in roadmap.crosswalks:
         ring = np.vstack([walk.polygon, walk.polygon[:1]])
         entities.append(
-            SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id=f"crosswalk/{walk.id}", lines=[polyline(ring, (1, 1, 1, 0.6), 0.2)])
+            SceneEntity(
+                timestamp=stamp(ns),
+                frame_id=WORLD_FRAME,
+                id=f"crosswalk/{walk.id}",
+                lines=[polyline(ring, (1, 1, 1, 0.6), 0.2)],
+            )
         )
     return SceneUpdate(entities=entities)
 
 
-def box_cube(x: float, y: float, heading: float, length: float, width: float, height: float, rgba: Sequence[float]) -> CubePrimitive:
+def box_cube(
+    x: float, y: float, heading: float, length: float, width: float, height: float, rgba: Sequence[float]
+) -> CubePrimitive:
     """A box resting on the ground, centred at (x, y)."""
     return CubePrimitive(
         pose=yaw_pose(x, y, height / 2, heading),
@@ -121,11 +133,18 @@ def agents_entity(tracks: Tracks, step: int, ns: int, lifetime_ns: int) -> Scene
         kind = AgentType(int(tracks.agent_type[i]))
         cubes.append(
             box_cube(
-                tracks.x[i, step], tracks.y[i, step], tracks.heading[i, step],
-                tracks.length[i], tracks.width[i], AGENT_HEIGHTS[kind], AGENT_COLORS[kind],
+                tracks.x[i, step],
+                tracks.y[i, step],
+                tracks.heading[i, step],
+                tracks.length[i],
+                tracks.width[i],
+                AGENT_HEIGHTS[kind],
+                AGENT_COLORS[kind],
             )
         )
-    return SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns), cubes=cubes)
+    return SceneEntity(
+        timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns), cubes=cubes
+    )
 
 
 def ego_entity(state: np.ndarray, ns: int, lifetime_ns: int, entity_id: str = "ego") -> SceneEntity:
@@ -134,7 +153,9 @@ def ego_entity(state: np.ndarray, ns: int, lifetime_ns: int, entity_id: str = "e
     x = state[0] + c * np.cos(state[2])
     y = state[1] + c * np.sin(state[2])
     cube = box_cube(x, y, state[2], EGO.length, EGO.width, 1.7, EGO_COLOR)
-    return SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id=entity_id, lifetime=_duration(lifetime_ns), cubes=[cube])
+    return SceneEntity(
+        timestamp=stamp(ns), frame_id=WORLD_FRAME, id=entity_id, lifetime=_duration(lifetime_ns), cubes=[cube]
+    )
 
 
 def lights_entity(roadmap: RoadMap, lights: TrafficLights, step: int, ns: int, lifetime_ns: int) -> SceneEntity:
@@ -143,13 +164,18 @@ def lights_entity(roadmap: RoadMap, lights: TrafficLights, step: int, ns: int, l
         polyline(line.points, LIGHT_COLORS[lights.state_of(line.light_group, step)], 0.5, z=0.05)
         for line in roadmap.stop_lines
     ]
-    return SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id="lights", lifetime=_duration(lifetime_ns), lines=lines)
+    return SceneEntity(
+        timestamp=stamp(ns), frame_id=WORLD_FRAME, id="lights", lifetime=_duration(lifetime_ns), lines=lines
+    )
 
 
 def path_entity(points: np.ndarray, ns: int, lifetime_ns: int, entity_id: str, rgba: Sequence[float]) -> SceneEntity:
     """A polyline (e.g. a plan or the route) as an entity."""
     return SceneEntity(
-        timestamp=stamp(ns), frame_id=WORLD_FRAME, id=entity_id, lifetime=_duration(lifetime_ns),
+        timestamp=stamp(ns),
+        frame_id=WORLD_FRAME,
+        id=entity_id,
+        lifetime=_duration(lifetime_ns),
         lines=[polyline(points, rgba, 0.25, z=0.1)],
     )
 

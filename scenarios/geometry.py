@@ -41,9 +41,7 @@ def to_world(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
     return out
 
 
-def box_corners(
-    x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
-) -> np.ndarray:
+def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
     """Corners of oriented boxes given their centres, in NAVSIM's order FL, RL, RR, FR.
 
     Args:

@@ -51,13 +51,29 @@ def lane_index_of(lane_id: str) -> LaneIndex:
 def shape_of(lane: AbstractLane) -> LaneShape:
     """The exact :class:`LaneShape` of a highway-env lane."""
     if isinstance(lane, SineLane):
-        return LaneShape("sine", (*map(float, lane.start), *map(float, lane.end), float(lane.amplitude), float(lane.pulsation), float(lane.phase)))
+        return LaneShape(
+            "sine",
+            (
+                *map(float, lane.start),
+                *map(float, lane.end),
+                float(lane.amplitude),
+                float(lane.pulsation),
+                float(lane.phase),
+            ),
+        )
     if isinstance(lane, StraightLane):
         return LaneShape("straight", (*map(float, lane.start), *map(float, lane.end)))
     if isinstance(lane, CircularLane):
         return LaneShape(
             "circular",
-            (float(lane.center[0]), float(lane.center[1]), float(lane.radius), float(lane.start_phase), float(lane.end_phase), 1.0 if lane.clockwise else 0.0),
+            (
+                float(lane.center[0]),
+                float(lane.center[1]),
+                float(lane.radius),
+                float(lane.start_phase),
+                float(lane.end_phase),
+                1.0 if lane.clockwise else 0.0,
+            ),
         )
     return LaneShape("polyline", ())
 
@@ -76,10 +92,13 @@ def make_lane(shape: LaneShape, width: float, speed_limit: float, centerline: np
     return PolyLaneFixedWidth([tuple(pt) for pt in centerline], width=width, speed_limit=speed_limit)
 
 
-def sample_lane(lane: AbstractLane, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample centreline, left and right boundaries of a lane.
+def sample_lane(
+    lane: AbstractLane, tolerance: float = 0.005, decimals: int = 4
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample centreline, left and right boundaries of a lane, rounded to ``decimals``.
 
-    Straight lanes need only their end points; curved ones are sampled every ``spacing`` m.
+    Straight lanes need only their end points; curved ones are sampled so that chords stay
+    within ``tolerance`` m of the arc (spacing ``sqrt(8 R tolerance)``, 0.5 to 10 m).
 
     Returns:
         Three (num_points, 2) float64 arrays.
@@ -87,12 +106,24 @@ def sample_lane(lane: AbstractLane, spacing: float = 1.0) -> tuple[np.ndarray, n
     if type(lane) is StraightLane:
         s = np.array([0.0, lane.length])
     else:
+        radius = float(lane.radius) if isinstance(lane, CircularLane) else _min_radius(lane)
+        spacing = float(np.clip(np.sqrt(8.0 * radius * tolerance), 0.5, 10.0))
         s = np.linspace(0.0, lane.length, max(2, int(np.ceil(lane.length / spacing)) + 1))
     half = lane.width / 2.0
     center = np.array([lane.position(si, 0.0) for si in s], dtype=np.float64)
     left = np.array([lane.position(si, half) for si in s], dtype=np.float64)
     right = np.array([lane.position(si, -half) for si in s], dtype=np.float64)
-    return center, left, right
+    return np.round(center, decimals), np.round(left, decimals), np.round(right, decimals)
+
+
+def _min_radius(lane: AbstractLane) -> float:
+    """Smallest radius of curvature of a lane, from headings sampled every 0.5 m."""
+    s = np.arange(0.0, lane.length, 0.5)
+    if len(s) < 3:
+        return 1.0
+    headings = np.unwrap([lane.heading_at(x) for x in s])
+    curvature = np.abs(np.diff(headings)) / 0.5
+    return float(1.0 / max(curvature.max(), 1e-6))
 
 
 def network_from_roadmap(roadmap: RoadMap) -> RoadNetwork:
@@ -234,8 +265,14 @@ class FastRoad(Road):
         for search_lane, offset in self._search_lanes(lane, lane_index):
             s_v, lat = local_coordinates_many(search_lane, points)
             width = search_lane.width_at(0.0) if hasattr(search_lane, "width") else None
-            half = (width / 2 + 1.0) if width is not None else np.array([search_lane.width_at(x) / 2 + 1.0 for x in s_v])
-            on = (np.abs(lat) <= half) & (-search_lane.VEHICLE_LENGTH <= s_v) & (s_v < search_lane.length + search_lane.VEHICLE_LENGTH)
+            half = (
+                (width / 2 + 1.0) if width is not None else np.array([search_lane.width_at(x) / 2 + 1.0 for x in s_v])
+            )
+            on = (
+                (np.abs(lat) <= half)
+                & (s_v >= -search_lane.VEHICLE_LENGTH)
+                & (s_v < search_lane.length + search_lane.VEHICLE_LENGTH)
+            )
             new = on & ~matched
             s_values[new] = s_v[new] + offset
             matched |= new
@@ -322,7 +359,9 @@ def build_conflicts(roadmap: RoadMap, radius: float = 90.0) -> dict[str, tuple[C
     return conflicts
 
 
-def _upstream(roadmap: RoadMap, lane: Lane, s_conflict: float, radius: float, exclude: str) -> tuple[tuple[str, float], ...]:
+def _upstream(
+    roadmap: RoadMap, lane: Lane, s_conflict: float, radius: float, exclude: str
+) -> tuple[tuple[str, float], ...]:
     """Lanes from which a vehicle reaches ``s_conflict`` on ``lane`` within ``radius`` m."""
     found = {lane.id: s_conflict}
     frontier = [(lane.id, s_conflict)]
@@ -376,8 +415,16 @@ class TrafficControl:
             return gap > -0.5 or decision.get(line.id, True)
         return False
 
-    def blocked(self, lane_id: str, distance: float, speed: float, users: list[RoadUser], me: object,
-                accel: float = 1.5, margin: float = 2.0) -> bool:
+    def blocked(
+        self,
+        lane_id: str,
+        distance: float,
+        speed: float,
+        users: list[RoadUser],
+        me: object,
+        accel: float = 1.5,
+        margin: float = 2.0,
+    ) -> bool:
         """Whether entering ``lane_id`` now would cut off traffic that has right of way.
 
         The driver, ``distance`` m before the lane at ``speed``, needs the time to reach and
@@ -428,8 +475,13 @@ def idm_free_accel(speed: float, target: float, comfort_acc: float, delta: float
 
 def idm_gap_accel(speed: float, target: float, gap: float, closing: float, params: IdmParameters) -> float:
     """IDM acceleration behind a leader ``gap`` m ahead closing at ``closing`` m/s."""
-    desired = params.min_gap + max(0.0, speed * params.time_headway + speed * closing / (2.0 * np.sqrt(params.comfort_acc * params.comfort_decel)))
-    return idm_free_accel(speed, target, params.comfort_acc, params.delta) - params.comfort_acc * (desired / max(gap, 0.1)) ** 2
+    desired = params.min_gap + max(
+        0.0, speed * params.time_headway + speed * closing / (2.0 * np.sqrt(params.comfort_acc * params.comfort_decel))
+    )
+    return (
+        idm_free_accel(speed, target, params.comfort_acc, params.delta)
+        - params.comfort_acc * (desired / max(gap, 0.1)) ** 2
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -463,8 +515,18 @@ class TrafficVehicle(IDMVehicle):
     longitudinal command, ``("lane", index)`` forces a lane change.
     """
 
-    def __init__(self, road: Road, position, heading: float, speed: float, params: IdmParameters,
-                 control: TrafficControl, length: float = 4.6, width: float = 1.9, **kwargs) -> None:
+    def __init__(
+        self,
+        road: Road,
+        position,
+        heading: float,
+        speed: float,
+        params: IdmParameters,
+        control: TrafficControl,
+        length: float = 4.6,
+        width: float = 1.9,
+        **kwargs,
+    ) -> None:
         super().__init__(road, position, heading, speed, target_speed=params.target_speed, **kwargs)
         self.LENGTH, self.WIDTH = length, width
         self.diagonal = float(np.hypot(length, width))
@@ -486,7 +548,11 @@ class TrafficVehicle(IDMVehicle):
     def change_lane_policy(self) -> None:
         """MOBIL, but never into a forbidden lane (e.g. an acceleration lane)."""
         if self.lane_index == self.target_lane_index:
-            candidates = [li for li in self.road.network.side_lanes(self.lane_index) if not self.road.network.get_lane(li).forbidden]
+            candidates = [
+                li
+                for li in self.road.network.side_lanes(self.lane_index)
+                if not self.road.network.get_lane(li).forbidden
+            ]
             if not candidates:
                 return
         super().change_lane_policy()
@@ -527,9 +593,10 @@ class TrafficVehicle(IDMVehicle):
         next_id = self._next_lane_id()
         if next_id is not None and next_id in self.control.conflicts:
             to_end = lane.length - front
-            if to_end > TrafficControl.COMMIT_DISTANCE:
-                if self.control.blocked(next_id, to_end, self.speed, self.users(), self, accel=self.params.comfort_acc):
-                    accel = min(accel, idm_gap_accel(self.speed, self.target_speed, to_end - 1.0, self.speed, self.params))
+            if to_end > TrafficControl.COMMIT_DISTANCE and self.control.blocked(
+                next_id, to_end, self.speed, self.users(), self, accel=self.params.comfort_acc
+            ):
+                accel = min(accel, idm_gap_accel(self.speed, self.target_speed, to_end - 1.0, self.speed, self.params))
         return accel
 
     def _next_lane_id(self) -> str | None:

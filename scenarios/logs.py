@@ -160,4 +160,3 @@ def _check_wrapped(field: str, heading: np.ndarray) -> None:
     if np.any(bad):
         index = tuple(int(i) for i in np.argwhere(bad)[0])
         raise ValidationError(field, "headings in (-pi, pi]", f"{heading[index]} at {index}")
-

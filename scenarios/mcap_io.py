@@ -36,12 +36,12 @@ from scenarios import codec
 from scenarios import foxglove as fox
 from scenarios.mcap_util import McapFileError, RawMessage, json_bytes, json_schema, read_all_strict
 from scenarios.scenario import Scenario
-from scenarios.types import SIM_DT, SceneKind, ScenarioType
+from scenarios.types import SIM_DT, ScenarioType, SceneKind
 from scenarios.validation import ValidationError
 
 FORMAT = "metis-eval/scenario"
 FORMAT_VERSION = 1
-STEP_NS = int(round(SIM_DT * 1e9))
+STEP_NS = round(SIM_DT * 1e9)
 PROFILE = "metis-eval-scenario"
 
 _NUM = {"type": "number"}
@@ -55,36 +55,89 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
         json_schema(
             "ScenarioHeader",
             {
-                "format": {"type": "string"}, "format_version": {"type": "integer"},
-                "id": {"type": "string"}, "scenario_type": {"type": "string"}, "family": {"type": "string"},
-                "kind": {"type": "string"}, "parent_id": {"type": "string"}, "seed": {"type": "integer"},
-                "generator_version": {"type": "string"}, "num_steps": {"type": "integer"},
-                "current_index": {"type": "integer"}, "dt": _NUM, "instruction": {"type": "string"},
+                "format": {"type": "string"},
+                "format_version": {"type": "integer"},
+                "id": {"type": "string"},
+                "scenario_type": {"type": "string"},
+                "family": {"type": "string"},
+                "kind": {"type": "string"},
+                "parent_id": {"type": "string"},
+                "seed": {"type": "integer"},
+                "generator_version": {"type": "string"},
+                "num_steps": {"type": "integer"},
+                "current_index": {"type": "integer"},
+                "dt": _NUM,
+                "instruction": {"type": "string"},
                 "content_hash": {"type": "string"},
-                "route": {"type": "object", "properties": {"roadblock_ids": _STRS, "lane_ids": _STRS, "centerline": _POINTS}},
+                "route": {
+                    "type": "object",
+                    "properties": {"roadblock_ids": _STRS, "lane_ids": _STRS, "centerline": _POINTS},
+                },
             },
         ),
     ),
     "/scenario/map": (
         "metis_eval.RoadMap",
-        json_schema("RoadMap", {"lanes": {"type": "array"}, "areas": {"type": "array"}, "stop_lines": {"type": "array"}, "crosswalks": {"type": "array"}}),
+        json_schema(
+            "RoadMap",
+            {
+                "lanes": {"type": "array"},
+                "areas": {"type": "array"},
+                "stop_lines": {"type": "array"},
+                "crosswalks": {"type": "array"},
+            },
+        ),
     ),
     "/scenario/agents": (
         "metis_eval.Agents",
-        json_schema("Agents", {"ids": {"type": "array", "items": {"type": "integer"}}, "agent_type": {"type": "array", "items": {"type": "integer"}}, "length": _NUMS, "width": _NUMS}),
+        json_schema(
+            "Agents",
+            {
+                "ids": {"type": "array", "items": {"type": "integer"}},
+                "agent_type": {"type": "array", "items": {"type": "integer"}},
+                "length": _NUMS,
+                "width": _NUMS,
+            },
+        ),
     ),
     "/scenario/variants": ("metis_eval.Stage2Variants", json_schema("Stage2Variants", {"variants": {"type": "array"}})),
     "/scenario/ego": (
         "metis_eval.EgoState",
-        json_schema("EgoState", {"step": {"type": "integer"}, "state": {**_NUMS, "minItems": 11, "maxItems": 11}, "valid": {"type": "boolean"}, "command": {"type": "integer"}}),
+        json_schema(
+            "EgoState",
+            {
+                "step": {"type": "integer"},
+                "state": {**_NUMS, "minItems": 11, "maxItems": 11},
+                "valid": {"type": "boolean"},
+                "command": {"type": "integer"},
+            },
+        ),
     ),
     "/scenario/tracks": (
         "metis_eval.TrackStates",
-        json_schema("TrackStates", {"step": {"type": "integer"}, "ids": {"type": "array", "items": {"type": "integer"}}, "x": _NUMS, "y": _NUMS, "heading": _NUMS, "vx": _NUMS, "vy": _NUMS}),
+        json_schema(
+            "TrackStates",
+            {
+                "step": {"type": "integer"},
+                "ids": {"type": "array", "items": {"type": "integer"}},
+                "x": _NUMS,
+                "y": _NUMS,
+                "heading": _NUMS,
+                "vx": _NUMS,
+                "vy": _NUMS,
+            },
+        ),
     ),
     "/scenario/lights": (
         "metis_eval.LightStates",
-        json_schema("LightStates", {"step": {"type": "integer"}, "group_ids": {"type": "array", "items": {"type": "integer"}}, "states": {"type": "array", "items": {"type": "integer"}}}),
+        json_schema(
+            "LightStates",
+            {
+                "step": {"type": "integer"},
+                "group_ids": {"type": "array", "items": {"type": "integer"}},
+                "states": {"type": "array", "items": {"type": "integer"}},
+            },
+        ),
     ),
 }
 
@@ -103,7 +156,9 @@ def write_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
         writer = Writer(stream, chunk_size=512 * 1024, compression=CompressionType.ZSTD)
         writer.start(profile=PROFILE, library=f"metis-eval {FORMAT}/{FORMAT_VERSION}")
         channels = _register_channels(writer)
-        writer.add_metadata(FORMAT, {"format_version": str(FORMAT_VERSION), "id": scenario.id, "content_hash": scenario.content_hash})
+        writer.add_metadata(
+            FORMAT, {"format_version": str(FORMAT_VERSION), "id": scenario.id, "content_hash": scenario.content_hash}
+        )
         _write_static(writer, channels, scenario)
         for step in range(scenario.num_steps):
             _write_step(writer, channels, scenario, step)
@@ -157,26 +212,47 @@ def _write_static(writer: Writer, channels: dict[str, int], scenario: Scenario) 
     }
     for topic, data in static.items():
         writer.add_message(channels[topic], log_time=0, data=json_bytes(data), publish_time=0)
-    writer.add_message(channels["/map"], log_time=0, data=fox.map_scene_update(scenario.roadmap, 0).SerializeToString(), publish_time=0)
+    writer.add_message(
+        channels["/map"], log_time=0, data=fox.map_scene_update(scenario.roadmap, 0).SerializeToString(), publish_time=0
+    )
 
 
 def _write_step(writer: Writer, channels: dict[str, int], scenario: Scenario, step: int) -> None:
     ns = step * STEP_NS
     ego = scenario.ego
     messages = {
-        "/scenario/ego": {"step": step, "state": ego.states[step].tolist(), "valid": bool(ego.valid[step]), "command": int(scenario.commands[step])},
+        "/scenario/ego": {
+            "step": step,
+            "state": ego.states[step].tolist(),
+            "valid": bool(ego.valid[step]),
+            "command": int(scenario.commands[step]),
+        },
         "/scenario/tracks": codec.track_step_to_dict(scenario.tracks, step),
-        "/scenario/lights": {"step": step, "group_ids": scenario.lights.group_ids.tolist(), "states": scenario.lights.states[:, step].tolist()},
+        "/scenario/lights": {
+            "step": step,
+            "group_ids": scenario.lights.group_ids.tolist(),
+            "states": scenario.lights.states[:, step].tolist(),
+        },
     }
     for topic, data in messages.items():
         writer.add_message(channels[topic], log_time=ns, data=json_bytes(data), publish_time=ns, sequence=step)
-    entities = [fox.agents_entity(scenario.tracks, step, ns, STEP_NS), fox.lights_entity(scenario.roadmap, scenario.lights, step, ns, STEP_NS)]
+    entities = [
+        fox.agents_entity(scenario.tracks, step, ns, STEP_NS),
+        fox.lights_entity(scenario.roadmap, scenario.lights, step, ns, STEP_NS),
+    ]
     if ego.valid[step]:
         entities.append(fox.ego_entity(ego.states[step], ns, STEP_NS))
-        writer.add_message(channels["/tf"], log_time=ns, data=fox.ego_transform(ego.states[step], ns).SerializeToString(), publish_time=ns)
+        writer.add_message(
+            channels["/tf"],
+            log_time=ns,
+            data=fox.ego_transform(ego.states[step], ns).SerializeToString(),
+            publish_time=ns,
+        )
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-    writer.add_message(channels["/scene"], log_time=ns, data=SceneUpdate(entities=entities).SerializeToString(), publish_time=ns)
+    writer.add_message(
+        channels["/scene"], log_time=ns, data=SceneUpdate(entities=entities).SerializeToString(), publish_time=ns
+    )
 
 
 def read_scenario(path: str | os.PathLike) -> Scenario:
@@ -200,7 +276,9 @@ def read_scenario(path: str | os.PathLike) -> Scenario:
     header = by_topic["/scenario/header"][0]
     if header["content_hash"] != scenario.content_hash:
         raise McapFileError(
-            path, f"content hash mismatch: header says {header['content_hash'][:12]}, data hashes to {scenario.content_hash[:12]}"
+            path,
+            f"content hash mismatch: header says {header['content_hash'][:12]}, "
+            f"data hashes to {scenario.content_hash[:12]}",
         )
     return scenario
 
@@ -208,7 +286,11 @@ def read_scenario(path: str | os.PathLike) -> Scenario:
 def _check_topics(path: str | os.PathLike, topics: dict[str, str]) -> None:
     missing = [topic for topic in SCHEMAS if topic not in topics]
     if missing:
-        raise McapFileError(path, f"not a metis-eval scenario log: missing channel(s) {', '.join(missing)} (found {sorted(topics) or 'none'})")
+        raise McapFileError(
+            path,
+            f"not a metis-eval scenario log: missing channel(s) {', '.join(missing)} "
+            f"(found {sorted(topics) or 'none'})",
+        )
     for topic, (name, _) in SCHEMAS.items():
         if topics[topic] != name:
             raise McapFileError(path, f"channel {topic} has schema {topics[topic]!r}, expected {name!r}")
@@ -218,9 +300,13 @@ def _decode(path: str | os.PathLike, message: RawMessage) -> dict[str, Any]:
     try:
         data = json.loads(message.data)
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise McapFileError(path, f"schema violation: {message.topic} message at t={message.log_time} ns is not JSON ({err})") from None
+        raise McapFileError(
+            path, f"schema violation: {message.topic} message at t={message.log_time} ns is not JSON ({err})"
+        ) from None
     if not isinstance(data, dict):
-        raise McapFileError(path, f"schema violation: {message.topic} message is {type(data).__name__}, expected an object")
+        raise McapFileError(
+            path, f"schema violation: {message.topic} message is {type(data).__name__}, expected an object"
+        )
     return data
 
 

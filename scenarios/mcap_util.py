@@ -154,7 +154,9 @@ def salvage(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage], 
                 channels[record.id] = record
             elif isinstance(record, Message) and record.channel_id in channels:
                 ch = channels[record.channel_id]
-                messages.append(RawMessage(ch.topic, _schema_name(schemas.get(ch.schema_id)), record.log_time, record.data))
+                messages.append(
+                    RawMessage(ch.topic, _schema_name(schemas.get(ch.schema_id)), record.log_time, record.data)
+                )
     topics = {ch.topic: _schema_name(schemas.get(ch.schema_id)) for ch in channels.values()}
     return topics, messages, max(0, size - consumed)
 
@@ -168,7 +170,7 @@ def _records(f) -> Iterator[tuple[Any, int]]:
             record = next(iterator)
         except StopIteration:
             return
-        except Exception:  # noqa: BLE001 - a damaged tail ends recovery; the caller reports the loss
+        except Exception:
             return
         yield record, f.tell()
 

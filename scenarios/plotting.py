@@ -12,8 +12,18 @@ from scenarios.scenario import Scenario
 from scenarios.types import EGO, AgentType, AreaLayer, LightState
 
 AREA_COLORS = {AreaLayer.ROADBLOCK: "#d9d9d9", AreaLayer.INTERSECTION: "#c9d8e8", AreaLayer.CARPARK: "#e8dcc9"}
-AGENT_COLORS = {AgentType.VEHICLE: "#3b6fd8", AgentType.PEDESTRIAN: "#f08a1c", AgentType.BICYCLE: "#9a4fd6", AgentType.STATIC: "#7a7a7a"}
-LIGHT_COLORS = {LightState.GREEN: "#1bbf3a", LightState.YELLOW: "#f0c419", LightState.RED: "#e02020", LightState.UNKNOWN: "#888888"}
+AGENT_COLORS = {
+    AgentType.VEHICLE: "#3b6fd8",
+    AgentType.PEDESTRIAN: "#f08a1c",
+    AgentType.BICYCLE: "#9a4fd6",
+    AgentType.STATIC: "#7a7a7a",
+}
+LIGHT_COLORS = {
+    LightState.GREEN: "#1bbf3a",
+    LightState.YELLOW: "#f0c419",
+    LightState.RED: "#e02020",
+    LightState.UNKNOWN: "#888888",
+}
 
 
 def draw_map(ax, scenario: Scenario) -> None:
@@ -50,7 +60,9 @@ def draw_boxes(ax, scenario: Scenario, step: int) -> None:
         ax.fill(box[:, 0], box[:, 1], color="#f2d41c", ec="k", lw=0.8, zorder=5)
 
 
-def plot_scenario(scenario: Scenario, path: str | os.PathLike, *, step: int | None = None, radius: float = 70.0) -> Path:
+def plot_scenario(
+    scenario: Scenario, path: str | os.PathLike, *, step: int | None = None, radius: float = 70.0
+) -> Path:
     """Save a top-down picture of ``scenario`` around the ego at ``step`` (default: current time).
 
     Shows the map, the route centreline, the logged ego drive (past solid, future dashed),
@@ -69,7 +81,14 @@ def plot_scenario(scenario: Scenario, path: str | os.PathLike, *, step: int | No
     t = scenario.tracks
     for row in range(t.num_agents):
         valid = t.valid[row]
-        ax.plot(t.x[row, valid], t.y[row, valid], color=AGENT_COLORS[AgentType(int(t.agent_type[row]))], lw=0.6, alpha=0.5, zorder=2)
+        ax.plot(
+            t.x[row, valid],
+            t.y[row, valid],
+            color=AGENT_COLORS[AgentType(int(t.agent_type[row]))],
+            lw=0.6,
+            alpha=0.5,
+            zorder=2,
+        )
     ego = scenario.ego.states[scenario.ego.valid]
     past = scenario.ego.states[: step + 1][scenario.ego.valid[: step + 1]]
     ax.plot(past[:, 0], past[:, 1], color="#d62828", lw=1.5, zorder=6, label="expert (past)")
@@ -82,7 +101,11 @@ def plot_scenario(scenario: Scenario, path: str | os.PathLike, *, step: int | No
     ax.set_xlim(center[0] - radius, center[0] + radius)
     ax.set_ylim(center[1] - radius, center[1] + radius)
     ax.set_aspect("equal")
-    ax.set_title(f"{scenario.id}  [{scenario.scenario_type.value}]  t = {scenario.timestamps[step]:+.1f} s\n{scenario.instruction}", fontsize=9)
+    ax.set_title(
+        f"{scenario.id}  [{scenario.scenario_type.value}]  "
+        f"t = {scenario.timestamps[step]:+.1f} s\n{scenario.instruction}",
+        fontsize=9,
+    )
     ax.legend(loc="upper right", fontsize=7)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

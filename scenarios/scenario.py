@@ -11,14 +11,14 @@ import struct
 import numpy as np
 
 from scenarios.geometry import to_local, to_world
-from scenarios.logs import EgoLog, TrafficLights, Tracks
+from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import RoadMap
 from scenarios.types import (
     SIM_DT,
     STATE_DIM,
     Command,
-    SceneKind,
     ScenarioType,
+    SceneKind,
 )
 from scenarios.validation import ValidationError, check_array, check_type, describe
 
@@ -161,10 +161,18 @@ class Scenario:
         if not self.id:
             raise ValidationError("Scenario.id", "a non-empty id", "''")
         if not isinstance(self.scenario_type, ScenarioType):
-            raise ValidationError("Scenario.scenario_type", f"one of {[t.value for t in ScenarioType]}", describe(self.scenario_type))
+            raise ValidationError(
+                "Scenario.scenario_type", f"one of {[t.value for t in ScenarioType]}", describe(self.scenario_type)
+            )
         if not isinstance(self.kind, SceneKind):
             raise ValidationError("Scenario.kind", f"one of {[k.value for k in SceneKind]}", describe(self.kind))
-        for name, kind in (("roadmap", RoadMap), ("ego", EgoLog), ("tracks", Tracks), ("lights", TrafficLights), ("route", Route)):
+        for name, kind in (
+            ("roadmap", RoadMap),
+            ("ego", EgoLog),
+            ("tracks", Tracks),
+            ("lights", TrafficLights),
+            ("route", Route),
+        ):
             if not isinstance(getattr(self, name), kind):
                 raise ValidationError(f"Scenario.{name}", kind.__name__, describe(getattr(self, name)))
         self.roadmap.validate()
@@ -186,7 +194,9 @@ class Scenario:
         if not self.ego.valid[self.current_index]:
             raise ValidationError("Scenario.ego.valid", "a valid ego state at current_index", "invalid")
         if (self.kind is SceneKind.SYNTHETIC) != bool(self.parent_id):
-            raise ValidationError("Scenario.parent_id", "a parent id exactly for synthetic scenes", describe(self.parent_id))
+            raise ValidationError(
+                "Scenario.parent_id", "a parent id exactly for synthetic scenes", describe(self.parent_id)
+            )
         check_type("Scenario.variants", self.variants, tuple)
         for variant in self.variants:
             if not isinstance(variant, Stage2Variant):

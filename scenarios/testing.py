@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenarios.logs import EgoLog, TrafficLights, Tracks
+from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Lane, LaneShape, MapArea, RoadMap, StopLine
 from scenarios.scenario import Route, Scenario, Stage2Variant, instruction_for
 from scenarios.types import HISTORY_STEPS, SIM_DT, AgentType, AreaLayer, Command, ScenarioType
@@ -42,12 +42,27 @@ def straight_lane(lane_id: str, y: float, x0: float = -50.0, x1: float = 150.0, 
 def world_w_map(*, with_light: bool = False) -> RoadMap:
     """NAVSIM's test world W (optionally with a signalised connector at x in [30, 40])."""
     lanes = [straight_lane("a>b>0", 0.0), straight_lane("a>b>1", 3.5)]
-    areas = [MapArea("a>b", AreaLayer.ROADBLOCK, np.array([[-50, -1.75], [150, -1.75], [150, 5.25], [-50, 5.25]], dtype=np.float64))]
+    areas = [
+        MapArea(
+            "a>b",
+            AreaLayer.ROADBLOCK,
+            np.array([[-50, -1.75], [150, -1.75], [150, 5.25], [-50, 5.25]], dtype=np.float64),
+        )
+    ]
     stop_lines = []
     if with_light:
         lanes = [
             straight_lane("a>b>0", 0.0, x1=30.0, successors=("b>c>0",)),
-            straight_lane("b>c>0", 0.0, x0=30.0, x1=40.0, predecessors=("a>b>0",), successors=("c>d>0",), is_intersection=True, light_group=0),
+            straight_lane(
+                "b>c>0",
+                0.0,
+                x0=30.0,
+                x1=40.0,
+                predecessors=("a>b>0",),
+                successors=("c>d>0",),
+                is_intersection=True,
+                light_group=0,
+            ),
             straight_lane("c>d>0", 0.0, x0=40.0, predecessors=("b>c>0",)),
             straight_lane("a>b>1", 3.5),
         ]
@@ -55,7 +70,9 @@ def world_w_map(*, with_light: bool = False) -> RoadMap:
     return RoadMap(lanes=tuple(lanes), areas=tuple(areas), stop_lines=tuple(stop_lines))
 
 
-def constant_speed_ego(num_steps: int, speed: float, x0: float = 0.0, y0: float = 0.0, current_index: int = HISTORY_STEPS) -> EgoLog:
+def constant_speed_ego(
+    num_steps: int, speed: float, x0: float = 0.0, y0: float = 0.0, current_index: int = HISTORY_STEPS
+) -> EgoLog:
     """An ego driving along +x at constant ``speed``; x = x0 at ``current_index``."""
     t = (np.arange(num_steps) - current_index) * SIM_DT
     states = np.zeros((num_steps, 11), dtype=np.float64)
@@ -110,7 +127,9 @@ def world_w_scenario(
     )
     commands = np.full(num_steps, int(Command.STRAIGHT), dtype=np.int8)
     scenario_variants = tuple(
-        Stage2Variant(f"world_w/s2-{k}", HISTORY_STEPS + 40, ego.states[HISTORY_STEPS + 40] + np.array([0, 0.2 * k] + [0.0] * 9))
+        Stage2Variant(
+            f"world_w/s2-{k}", HISTORY_STEPS + 40, ego.states[HISTORY_STEPS + 40] + np.array([0, 0.2 * k] + [0.0] * 9)
+        )
         for k in range(variants)
     )
     return Scenario(

@@ -63,9 +63,7 @@ def check_array(
         raise ValidationError(field, expected, describe(value))
     if finite and dtype.kind == "f" and not np.all(np.isfinite(value)):
         bad = np.argwhere(~np.isfinite(value))[0]
-        raise ValidationError(
-            field, "finite values", f"{value[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
-        )
+        raise ValidationError(field, "finite values", f"{value[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
 
 
 def check_type(field: str, value: object, kind: type | tuple[type, ...]) -> None:

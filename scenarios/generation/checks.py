@@ -104,7 +104,9 @@ def self_check(scenario: Scenario) -> list[str]:
         problems.append(f"expert leaves the drivable area at step {step}")
     hit = first_collision(scenario)
     if hit is not None:
-        kind = "overlaps the ego at the current time" if hit[0] == scenario.current_index else "collides with the expert"
+        kind = (
+            "overlaps the ego at the current time" if hit[0] == scenario.current_index else "collides with the expert"
+        )
         problems.append(f"track {hit[1]} {kind} (step {hit[0]})")
     red = first_red_light(scenario)
     if red is not None:

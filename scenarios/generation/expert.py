@@ -86,7 +86,7 @@ class ReferencePath:
     def lane_position(self, s: float) -> tuple[str, float]:
         """(lane id, arc length from where that lane starts on the path) at path arc length ``s``."""
         spans = self.lane_spans()
-        for lane_id, start, end in reversed(spans):
+        for lane_id, start, _ in reversed(spans):
             if start <= s:
                 return lane_id, s - start
         return spans[0][0], s - spans[0][1]
@@ -134,9 +134,11 @@ def blended_path(old: ReferencePath, new: ReferencePath, s_start: float, length:
     end_s, _ = new.project(old.point_at(s_start + length))
     tail = new.s > end_s + PATH_SPACING
     points = np.concatenate([old.points[keep], np.array(blended), new.points[tail]])
-    lane_ids = [lid for lid, k in zip(old.lane_ids, keep, strict=True) if k] + labels + [
-        lid for lid, k in zip(new.lane_ids, tail, strict=True) if k
-    ]
+    lane_ids = (
+        [lid for lid, k in zip(old.lane_ids, keep, strict=True) if k]
+        + labels
+        + [lid for lid, k in zip(new.lane_ids, tail, strict=True) if k]
+    )
     return ReferencePath(points, _arc_length(points), lane_ids, new.dead_end)
 
 
@@ -187,7 +189,9 @@ class Expert:
         config: Driving style.
     """
 
-    def __init__(self, roadmap: RoadMap, control: TrafficControl, path: ReferencePath, state: np.ndarray, config: ExpertConfig) -> None:
+    def __init__(
+        self, roadmap: RoadMap, control: TrafficControl, path: ReferencePath, state: np.ndarray, config: ExpertConfig
+    ) -> None:
         self.roadmap = roadmap
         self.control = control
         self.path = path
@@ -278,7 +282,9 @@ class Expert:
         ahead = (self.path.s >= s) & (self.path.s <= s + 120.0)
         if not np.any(ahead):
             return self.config.idm.target_speed
-        limits = np.array([self.roadmap.lane(lid).speed_limit for lid in np.asarray(self.path.lane_ids, dtype=object)[ahead]])
+        limits = np.array(
+            [self.roadmap.lane(lid).speed_limit for lid in np.asarray(self.path.lane_ids, dtype=object)[ahead]]
+        )
         curve = np.sqrt(self.config.lateral_accel / np.maximum(np.abs(self.path.curvature[ahead]), 1e-4))
         allowed = np.minimum(limits, curve)
         distance = np.maximum(self.path.s[ahead] - s - EGO.front_length, 0.0)
@@ -329,9 +335,11 @@ class Expert:
                 gap = start + line.s - 1.0 - front
                 if self.control.must_stop_at(line, self.decisions, gap, v, self.config.yellow_decel):
                     stops.append(start + line.s - 1.0)
-            if lane_id in self.control.conflicts and front < start - TrafficControl.COMMIT_DISTANCE:
-                if self.control.blocked(lane_id, start - front, v, users, self, self.config.maneuver_accel, self.config.gap_margin):
-                    stops.append(start - 1.0)
+            approaching = lane_id in self.control.conflicts and front < start - TrafficControl.COMMIT_DISTANCE
+            if approaching and self.control.blocked(
+                lane_id, start - front, v, users, self, self.config.maneuver_accel, self.config.gap_margin
+            ):
+                stops.append(start - 1.0)
         if self.path.dead_end:
             to_end = self.path.s[-1] - 3.0 - front
             # Brake for the end of a dead-end lane only when a comfortable stop needs it.
@@ -356,8 +364,12 @@ class Expert:
             gap_behind = s_t - s_o - (EGO.length + o.length) / 2
             if -5.0 < s_o - s_t < 0.0 or 0.0 <= s_o - s_t < 5.0:
                 return False
-            if s_o >= s_t and (gap_ahead < 6.0 or idm_gap_accel(v, idm.target_speed, gap_ahead, v - speed_o, idm) < -2.0):
+            if s_o >= s_t and (
+                gap_ahead < 6.0 or idm_gap_accel(v, idm.target_speed, gap_ahead, v - speed_o, idm) < -2.0
+            ):
                 return False
-            if s_o < s_t and (gap_behind < 6.0 or idm_gap_accel(speed_o, speed_o + 2.0, gap_behind, speed_o - v, idm) < -2.0):
+            if s_o < s_t and (
+                gap_behind < 6.0 or idm_gap_accel(speed_o, speed_o + 2.0, gap_behind, speed_o - v, idm) < -2.0
+            ):
                 return False
         return True

@@ -24,7 +24,9 @@ def to_roadmap(design: RoadDesign) -> RoadMap:
     lanes = tuple(_lane(design, index, samples[index], links, yields) for index in sorted(design.meta, key=lane_id_of))
     areas = _areas(lanes)
     stop_lines = tuple(_stop_line(design, i, entry) for i, entry in enumerate(design.stop_lines))
-    crosswalks = tuple(Crosswalk(f"crosswalk{i}", np.asarray(c, dtype=np.float64)) for i, c in enumerate(design.crosswalks))
+    crosswalks = tuple(
+        Crosswalk(f"crosswalk{i}", np.asarray(c, dtype=np.float64)) for i, c in enumerate(design.crosswalks)
+    )
     roadmap = RoadMap(lanes=lanes, areas=areas, stop_lines=stop_lines, crosswalks=crosswalks)
     roadmap.validate()
     return roadmap
@@ -111,7 +113,9 @@ def _areas(lanes: tuple[Lane, ...]) -> tuple[MapArea, ...]:
     for lane in lanes:
         poly = shapely.make_valid(shapely.Polygon(lane.polygon_coords))
         (junction if lane.is_intersection else blocks[lane.roadblock_id]).append(poly)
-    areas = [MapArea(block, AreaLayer.ROADBLOCK, _ring(_closed(polys, 0.05))) for block, polys in sorted(blocks.items())]
+    areas = [
+        MapArea(block, AreaLayer.ROADBLOCK, _ring(_closed(polys, 0.05))) for block, polys in sorted(blocks.items())
+    ]
     if junction:
         merged = _closed(junction, 1.0)
         for k, piece in enumerate(_without_holes(merged)):
@@ -135,7 +139,7 @@ def _without_holes(geometry) -> list:
         if not poly.interiors:
             done.append(poly)
             continue
-        cx, cy = poly.interiors[0].centroid.coords[0]
+        _, cy = poly.interiors[0].centroid.coords[0]
         minx, _, maxx, _ = poly.bounds
         cut = shapely.LineString([(minx - 1.0, cy), (maxx + 1.0, cy)])
         pending.extend(shapely.get_parts(shapely.ops.split(poly, cut)))

@@ -12,7 +12,7 @@ from scenarios.generation.expert import ReferencePath
 from scenarios.generation.recipes import RECIPES, Recipe
 from scenarios.generation.world import LOG_DECIMALS, SimulationLog, World, to_track_arrays
 from scenarios.geometry import box_corners, to_world, wrap_angle
-from scenarios.logs import EgoLog, TrafficLights, Tracks
+from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route, Scenario, Stage2Variant, instruction_for
 from scenarios.types import HISTORY_STEPS, STAGE_STEPS, Command, ScenarioType
@@ -66,8 +66,9 @@ def generate_scene(scene_type: ScenarioType, seed: int, scene_id: str) -> Genera
     return GeneratedScene(scenario, recipe.tag)
 
 
-def assemble(recipe: Recipe, log: SimulationLog, scene_type: ScenarioType, seed: int, scene_id: str,
-             rng: np.random.Generator) -> Scenario:
+def assemble(
+    recipe: Recipe, log: SimulationLog, scene_type: ScenarioType, seed: int, scene_id: str, rng: np.random.Generator
+) -> Scenario:
     """Build the validated :class:`Scenario` from a simulation log."""
     roadmap = recipe.spec.roadmap
     ego = _ego_log(log.ego)
@@ -133,7 +134,9 @@ def _maneuvers(roadmap: RoadMap, path: ReferencePath) -> list[tuple[float, float
         h0 = headings[int(np.searchsorted(path.s, s0))]
         h1 = headings[min(int(np.searchsorted(path.s, s1)), len(path.s) - 1)]
         turn = float(wrap_angle(h1 - h0))
-        command = Command.LEFT if turn > TURN_THRESHOLD else Command.RIGHT if turn < -TURN_THRESHOLD else Command.STRAIGHT
+        command = (
+            Command.LEFT if turn > TURN_THRESHOLD else Command.RIGHT if turn < -TURN_THRESHOLD else Command.STRAIGHT
+        )
         result.append((s0, s1, command))
         i = j + 1
     return result
@@ -160,7 +163,11 @@ def make_variants(scenario: Scenario, rng: np.random.Generator, count: int = NUM
     union = drivable_union(scenario.roadmap)
     rows = np.flatnonzero(scenario.tracks.valid[:, start])
     t = scenario.tracks
-    agents = shapely.polygons(box_corners(t.x[rows, start], t.y[rows, start], t.heading[rows, start], t.length[rows] + 0.6, t.width[rows] + 0.6))
+    agents = shapely.polygons(
+        box_corners(
+            t.x[rows, start], t.y[rows, start], t.heading[rows, start], t.length[rows] + 0.6, t.width[rows] + 0.6
+        )
+    )
     variants = []
     for k in range(count):
         for attempt in range(40):

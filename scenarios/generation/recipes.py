@@ -107,7 +107,9 @@ def to_world(design: RoadDesign, point) -> np.ndarray:
     return _rotate(np.asarray(point, dtype=np.float64), angle) + offset
 
 
-def lane_slots(length: float, rng: np.random.Generator, speed: float, density: float, start: float = 15.0) -> list[float]:
+def lane_slots(
+    length: float, rng: np.random.Generator, speed: float, density: float, start: float = 15.0
+) -> list[float]:
     """Arc lengths for vehicles along a lane with IDM-compatible random gaps."""
     slots, s = [], start + float(rng.uniform(0.0, 20.0))
     while s < length - 15.0:
@@ -137,6 +139,8 @@ def highway_route(path: list[LaneIndex], lane: LaneIndex) -> list[LaneIndex]:
 
 @dataclasses.dataclass
 class HighwayScene:
+    """The ego's lane, position, speed and style on a highway design."""
+
     design: RoadDesign
     roadmap: object
     lane: int
@@ -147,8 +151,14 @@ class HighwayScene:
     speed_limit: float
 
 
-def _highway_base(rng: np.random.Generator, *, curved_ok: bool = True, density: float = 1.0,
-                  keep_clear: tuple[float, float] = (-25.0, 40.0), lanes_min: int = 2) -> tuple[HighwayScene, list[VehicleSpec]]:
+def _highway_base(
+    rng: np.random.Generator,
+    *,
+    curved_ok: bool = True,
+    density: float = 1.0,
+    keep_clear: tuple[float, float] = (-25.0, 40.0),
+    lanes_min: int = 2,
+) -> tuple[HighwayScene, list[VehicleSpec]]:
     while True:
         design = roads.curved_highway(rng) if curved_ok and rng.uniform() < 0.4 else roads.straight_highway(rng)
         if design.info["lanes"] >= lanes_min:
@@ -160,7 +170,9 @@ def _highway_base(rng: np.random.Generator, *, curved_ok: bool = True, density: 
     path = design.paths[f"lane{lane}"]
     v_ego = float(limit * rng.uniform(0.7, 0.92))
     s_ego = float(rng.uniform(140.0, 200.0))
-    scene = HighwayScene(design, roadmap, lane, path, s_ego, v_ego, expert(rng, float(limit * rng.uniform(0.9, 1.0))), limit)
+    scene = HighwayScene(
+        design, roadmap, lane, path, s_ego, v_ego, expert(rng, float(limit * rng.uniform(0.9, 1.0))), limit
+    )
     vehicles = []
     total = sum(design.lane(i).length for i in path)
     for other in range(lanes):
@@ -172,8 +184,17 @@ def _highway_base(rng: np.random.Generator, *, curved_ok: bool = True, density: 
             index, s_lane = _segment_at(design, other_path, s)
             length, width = vehicle_size(rng)
             params = driver(rng, limit)
-            vehicles.append(VehicleSpec(index, s_lane, float(params.target_speed * rng.uniform(0.85, 1.0)), params,
-                                        highway_route(other_path, index), length, width))
+            vehicles.append(
+                VehicleSpec(
+                    index,
+                    s_lane,
+                    float(params.target_speed * rng.uniform(0.85, 1.0)),
+                    params,
+                    highway_route(other_path, index),
+                    length,
+                    width,
+                )
+            )
     return scene, vehicles
 
 
@@ -188,8 +209,17 @@ def _lead(scene: HighwayScene, rng, gap: float, speed: float, *, script=None, la
     s = scene.s_ego + EGO.front_length + gap + length / 2
     index, s_lane = _segment_at(scene.design, scene.path, s)
     params = dataclasses.replace(driver(rng, scene.speed_limit), target_speed=speed)
-    return VehicleSpec(index, s_lane, speed, params, highway_route(scene.path, index), length, width,
-                       script=script or [], lane_changes=lane_changes)
+    return VehicleSpec(
+        index,
+        s_lane,
+        speed,
+        params,
+        highway_route(scene.path, index),
+        length,
+        width,
+        script=script or [],
+        lane_changes=lane_changes,
+    )
 
 
 def following(rng: np.random.Generator) -> Recipe:
@@ -208,6 +238,7 @@ def following(rng: np.random.Generator) -> Recipe:
 
 def _leads_check(track_id: int):
     """The lead stays ahead of the ego, within 100 m, through the first stage."""
+
     def check(log, scenario) -> str | None:
         row = int(np.flatnonzero(scenario.tracks.ids == track_id)[0])
         i = scenario.current_index
@@ -218,6 +249,7 @@ def _leads_check(track_id: int):
             if not scenario.tracks.valid[row, k] or not 0.0 < ahead < 100.0:
                 return f"the lead vehicle is not 0-100 m ahead at step {k}"
         return None
+
     return check
 
 
@@ -232,7 +264,9 @@ def lane_change(rng: np.random.Generator) -> Recipe:
     target = path_from(scene.design, scene.roadmap, scene.design.paths[f"lane{side}"])
     t_request = float(rng.uniform(0.0, 1.5))
     spec = _highway_spec(scene, vehicles, triggers=[_at_time(t_request, lambda w: w.ego.request_lane_change(target))])
-    return Recipe(spec, ids(scene.path), check=_lane_change_check(t_request), tag=f"{scene.design.family} {scene.lane}->{side}")
+    return Recipe(
+        spec, ids(scene.path), check=_lane_change_check(t_request), tag=f"{scene.design.family} {scene.lane}->{side}"
+    )
 
 
 def _abs_s(scene: HighwayScene, vehicle: VehicleSpec) -> float:
@@ -251,6 +285,7 @@ def _at_time(t: float, action: Callable) -> Callable:
         if not done and world.t >= t - 1e-9:
             done.append(True)
             action(world)
+
     return trigger
 
 
@@ -260,6 +295,7 @@ def _lane_change_check(t_request: float):
             return "the ego never changed lanes"
         lat = _lateral_travel(scenario, 60)
         return None if lat > 2.0 else f"lane change too small ({lat:.1f} m) within 6 s"
+
     return check
 
 
@@ -285,12 +321,26 @@ def cut_in(rng: np.random.Generator) -> Recipe:
     side_path = scene.design.paths[f"lane{side}"]
     index, s_lane = _segment_at(scene.design, side_path, s_cut)
     params = dataclasses.replace(driver(rng, scene.speed_limit), target_speed=v_cut)
-    cutter = VehicleSpec(index, s_lane, v_cut, params, [index] + [(a, b, None) for a, b, _ in side_path[side_path.index(index) + 1 :]],
-                         length, width, script=[(t_cut, 60.0, "lane", scene.lane)], lane_changes=False)
+    cutter = VehicleSpec(
+        index,
+        s_lane,
+        v_cut,
+        params,
+        [index] + [(a, b, None) for a, b, _ in side_path[side_path.index(index) + 1 :]],
+        length,
+        width,
+        script=[(t_cut, 60.0, "lane", scene.lane)],
+        lane_changes=False,
+    )
     vehicles.append(cutter)
     spec = _highway_spec(scene, vehicles)
     cutter_id = len(vehicles)  # vehicles get track ids 1.. in order
-    return Recipe(spec, ids(scene.path), check=_cut_in_check(cutter_id, scene), tag=f"{scene.design.family} gap {gap_at_cut:.0f} m")
+    return Recipe(
+        spec,
+        ids(scene.path),
+        check=_cut_in_check(cutter_id, scene),
+        tag=f"{scene.design.family} gap {gap_at_cut:.0f} m",
+    )
 
 
 def _cut_in_check(track_id: int, scene: HighwayScene):
@@ -305,6 +355,7 @@ def _cut_in_check(track_id: int, scene: HighwayScene):
             if abs(lat) < 1.0:
                 return None
         return "the cut-in vehicle never entered the ego lane within 5 s"
+
     return check
 
 
@@ -315,8 +366,15 @@ def hard_brake_ahead(rng: np.random.Generator) -> Recipe:
     t_brake = float(rng.uniform(0.5, 2.0))
     decel = -float(rng.uniform(4.5, 7.0))
     duration = float(rng.uniform(1.5, 3.0))
-    vehicles.append(_lead(scene, rng, gap, scene.v_ego * float(rng.uniform(0.92, 1.0)),
-                          script=[(t_brake, t_brake + duration, "accel", decel)]))
+    vehicles.append(
+        _lead(
+            scene,
+            rng,
+            gap,
+            scene.v_ego * float(rng.uniform(0.92, 1.0)),
+            script=[(t_brake, t_brake + duration, "accel", decel)],
+        )
+    )
     lead_id = len(vehicles)
     spec = _highway_spec(scene, vehicles)
     return Recipe(spec, ids(scene.path), check=_braked_check(lead_id), tag=f"{decel:.1f} m/s2 for {duration:.1f} s")
@@ -329,6 +387,7 @@ def _braked_check(track_id: int):
         speed = np.hypot(scenario.tracks.vx[row], scenario.tracks.vy[row])
         decel = np.diff(speed[i : i + 45]) / SIM_DT
         return None if decel.size and decel.min() < -4.0 else "the lead vehicle did not brake hard"
+
     return check
 
 
@@ -354,7 +413,9 @@ def stopped_obstacle(rng: np.random.Generator) -> Recipe:
     else:
         x, y = lane.position(s_lane, 0.0)
         statics.append(StaticSpec(float(x), float(y), heading + np.pi / 2, 0.8, 2.6, AgentType.STATIC))
-    vehicles = [v for v in vehicles if not (v.lane[2] == side and -40.0 < _abs_s(scene, v) - scene.s_ego < distance + 40.0)]
+    vehicles = [
+        v for v in vehicles if not (v.lane[2] == side and -40.0 < _abs_s(scene, v) - scene.s_ego < distance + 40.0)
+    ]
     target = path_from(scene.design, scene.roadmap, scene.design.paths[f"lane{side}"])
     spec = _highway_spec(scene, vehicles, statics=statics, triggers=[_when_close(s_obs, 75.0, target)])
     return Recipe(spec, ids(scene.path), tag=f"{kind} {distance:.0f} m ahead")
@@ -367,6 +428,7 @@ def _when_close(s_obstacle: float, distance: float, target: ReferencePath) -> Ca
         if not done and s_obstacle - world.ego.progress() < distance:
             done.append(True)
             world.ego.request_lane_change(target)
+
     return trigger
 
 
@@ -391,11 +453,26 @@ def merge(rng: np.random.Generator) -> Recipe:
             index, s_lane = _segment_at(design, path, s)
             length, width = vehicle_size(rng)
             params = driver(rng, limit)
-            vehicles.append(VehicleSpec(index, s_lane, float(params.target_speed * rng.uniform(0.85, 1.0)), params,
-                                        highway_route(path, index), length, width))
+            vehicles.append(
+                VehicleSpec(
+                    index,
+                    s_lane,
+                    float(params.target_speed * rng.uniform(0.85, 1.0)),
+                    params,
+                    highway_route(path, index),
+                    length,
+                    width,
+                )
+            )
     config = expert(rng, float(limit * rng.uniform(0.85, 0.95)))
-    spec = SceneSpec(design=design, roadmap=roadmap, plan=None, ego=EgoSpec(ramp_path, s_ego, v_ego, config), vehicles=vehicles,
-                     triggers=[_on_lane(lane_id_of(ramp[2]), main_path)])
+    spec = SceneSpec(
+        design=design,
+        roadmap=roadmap,
+        plan=None,
+        ego=EgoSpec(ramp_path, s_ego, v_ego, config),
+        vehicles=vehicles,
+        triggers=[_on_lane(lane_id_of(ramp[2]), main_path)],
+    )
     mid = s_accel + design.info["accel_length"] * 0.5
     centerline = blended_path(ramp_path, main_path, mid - 25.0, 50.0).points
     route = ids(ramp) + ids(main[1:])
@@ -414,14 +491,22 @@ def _on_lane(lane_id: str, target: ReferencePath) -> Callable:
         if not done and ego.path.lane_at(ego.progress() + EGO.front_length) == lane_id:
             done.append(True)
             ego.request_lane_change(target)
+
     return trigger
 
 
 # ---- junction scenes ---------------------------------------------------------------------
 
 
-def _junction_traffic(design: RoadDesign, rng, *, exclude_arm: int, moves: tuple[str, ...], density: float,
-                      arm_density: dict[int, float] | None = None) -> tuple[list[VehicleSpec], list[SpawnerSpec]]:
+def _junction_traffic(
+    design: RoadDesign,
+    rng,
+    *,
+    exclude_arm: int,
+    moves: tuple[str, ...],
+    density: float,
+    arm_density: dict[int, float] | None = None,
+) -> tuple[list[VehicleSpec], list[SpawnerSpec]]:
     """Vehicles queued or driving on every approach but the ego's, plus spawners at arm ends."""
     vehicles, spawners = [], []
     arm_density = arm_density or {}
@@ -437,18 +522,34 @@ def _junction_traffic(design: RoadDesign, rng, *, exclude_arm: int, moves: tuple
                 vehicles.append(_junction_vehicle(design, rng, k, targets, approach, s))
         rate = 0.12 * dens
         if rate > 0:
-            spawners.append(SpawnerSpec(approach, rate, lambda r, k=k, t=tuple(targets), a=approach: _junction_vehicle(design, r, k, list(t), a, 2.0)))
+            spawners.append(
+                SpawnerSpec(
+                    approach,
+                    rate,
+                    lambda r, k=k, t=tuple(targets), a=approach: _junction_vehicle(design, r, k, list(t), a, 2.0),
+                )
+            )
     return vehicles, spawners
 
 
-def _junction_vehicle(design: RoadDesign, rng, arm: int, targets: list[int], approach: LaneIndex, s: float) -> VehicleSpec:
+def _junction_vehicle(
+    design: RoadDesign, rng, arm: int, targets: list[int], approach: LaneIndex, s: float
+) -> VehicleSpec:
     target = int(targets[int(rng.integers(len(targets)))])
     params = driver(rng, roads.URBAN_SPEED, calm=True)
     length, width = vehicle_size(rng)
     if length > 7.0 and design.family == "roundabout":
         length, width = 5.5, 2.0
-    return VehicleSpec(approach, s, float(rng.uniform(7.0, 11.0)), params, list(design.paths[f"{arm}>{target}"]), length, width,
-                       lane_changes=False)
+    return VehicleSpec(
+        approach,
+        s,
+        float(rng.uniform(7.0, 11.0)),
+        params,
+        list(design.paths[f"{arm}>{target}"]),
+        length,
+        width,
+        lane_changes=False,
+    )
 
 
 def _junction_ego(design: RoadDesign, roadmap, rng, arm: int, target: int, d_line: float, speed: float) -> EgoSpec:
@@ -464,12 +565,29 @@ def _moves(design: RoadDesign, arm: int, move: str) -> list[int]:
     return [t for (a, t), m in design.info["moves"].items() if a == arm and m == move]
 
 
-def _junction_recipe(design, roadmap, rng, arm, target, *, plan=None, moves=("straight", "right"), density=1.0,
-                     arm_density=None, d_line=(12.0, 35.0), walkers=(), tag="") -> Recipe:
+def _junction_recipe(
+    design,
+    roadmap,
+    rng,
+    arm,
+    target,
+    *,
+    plan=None,
+    moves=("straight", "right"),
+    density=1.0,
+    arm_density=None,
+    d_line=(12.0, 35.0),
+    walkers=(),
+    tag="",
+) -> Recipe:
     speed = float(rng.uniform(7.0, 11.0))
     ego = _junction_ego(design, roadmap, rng, arm, target, float(rng.uniform(*d_line)), speed)
-    vehicles, spawners = _junction_traffic(design, rng, exclude_arm=arm, moves=moves, density=density, arm_density=arm_density)
-    spec = SceneSpec(design=design, roadmap=roadmap, plan=plan, ego=ego, vehicles=vehicles, spawners=spawners, walkers=list(walkers))
+    vehicles, spawners = _junction_traffic(
+        design, rng, exclude_arm=arm, moves=moves, density=density, arm_density=arm_density
+    )
+    spec = SceneSpec(
+        design=design, roadmap=roadmap, plan=plan, ego=ego, vehicles=vehicles, spawners=spawners, walkers=list(walkers)
+    )
     route = ids(design.paths[f"{arm}>{target}"])
     return Recipe(spec, route, check=_enters_check(route[1]), tag=tag or design.family)
 
@@ -485,6 +603,7 @@ def _enters_check(connector: str):
             if poly.contains(shapely.Point(scenario.ego.states[k, :2])):
                 return None
         return f"the ego never entered {connector}"
+
     return check
 
 
@@ -511,13 +630,30 @@ def unprotected_left_turn(rng: np.random.Generator) -> Recipe:
         arm = int(rng.integers(4))
         plan = _signal_plan(rng, arm % 2, "green")
         oncoming = (arm + 2) % 4
-        return _junction_recipe(design, roadmap, rng, arm, _moves(design, arm, "left")[0], plan=plan,
-                                arm_density={oncoming: float(rng.uniform(0.3, 0.7))}, density=0.6, tag="4-way permissive left")
+        return _junction_recipe(
+            design,
+            roadmap,
+            rng,
+            arm,
+            _moves(design, arm, "left")[0],
+            plan=plan,
+            arm_density={oncoming: float(rng.uniform(0.3, 0.7))},
+            density=0.6,
+            tag="4-way permissive left",
+        )
     design = roads.t_junction(rng)
     roadmap = to_roadmap(design)
     arm = int(rng.choice([3, 0]))
-    return _junction_recipe(design, roadmap, rng, arm, _moves(design, arm, "left")[0], density=float(rng.uniform(0.3, 0.6)),
-                            moves=("straight", "right", "left"), tag=f"T-junction left from arm {arm}")
+    return _junction_recipe(
+        design,
+        roadmap,
+        rng,
+        arm,
+        _moves(design, arm, "left")[0],
+        density=float(rng.uniform(0.3, 0.6)),
+        moves=("straight", "right", "left"),
+        tag=f"T-junction left from arm {arm}",
+    )
 
 
 def right_turn(rng: np.random.Generator) -> Recipe:
@@ -527,12 +663,22 @@ def right_turn(rng: np.random.Generator) -> Recipe:
         roadmap = to_roadmap(design)
         arm = int(rng.integers(4))
         plan = _signal_plan(rng, arm % 2, "green" if rng.uniform() < 0.6 else "red")
-        return _junction_recipe(design, roadmap, rng, arm, _moves(design, arm, "right")[0], plan=plan, tag="4-way right")
+        return _junction_recipe(
+            design, roadmap, rng, arm, _moves(design, arm, "right")[0], plan=plan, tag="4-way right"
+        )
     design = roads.t_junction(rng)
     roadmap = to_roadmap(design)
     arm = int(rng.choice([3, 2]))
-    return _junction_recipe(design, roadmap, rng, arm, _moves(design, arm, "right")[0], density=float(rng.uniform(0.3, 0.7)),
-                            moves=("straight", "right", "left"), tag=f"T-junction right from arm {arm}")
+    return _junction_recipe(
+        design,
+        roadmap,
+        rng,
+        arm,
+        _moves(design, arm, "right")[0],
+        density=float(rng.uniform(0.3, 0.7)),
+        moves=("straight", "right", "left"),
+        tag=f"T-junction right from arm {arm}",
+    )
 
 
 def crossing(rng: np.random.Generator) -> Recipe:
@@ -543,8 +689,18 @@ def crossing(rng: np.random.Generator) -> Recipe:
     state = "red" if rng.uniform() < 0.65 else "green"
     plan = _signal_plan(rng, arm % 2, state)
     walkers = _crosswalk_walkers(design, plan, rng, arm)
-    return _junction_recipe(design, roadmap, rng, arm, (arm + 2) % 4, plan=plan, moves=("straight",), walkers=walkers,
-                            d_line=(15.0, 40.0), tag=f"crossing on {state}")
+    return _junction_recipe(
+        design,
+        roadmap,
+        rng,
+        arm,
+        (arm + 2) % 4,
+        plan=plan,
+        moves=("straight",),
+        walkers=walkers,
+        d_line=(15.0, 40.0),
+        tag=f"crossing on {state}",
+    )
 
 
 def _crosswalk_walkers(design: RoadDesign, plan, rng, ego_arm: int) -> list[WalkerSpec]:
@@ -570,7 +726,9 @@ def _crosswalk_walkers(design: RoadDesign, plan, rng, ego_arm: int) -> list[Walk
                 if rng.uniform() < 0.5:
                     a, b = b, a
                 rot = k * np.pi / 2
-                walkers.append(WalkerSpec(to_world(design, _rotate(a, rot)), to_world(design, _rotate(b, rot)), speed, t_start))
+                walkers.append(
+                    WalkerSpec(to_world(design, _rotate(a, rot)), to_world(design, _rotate(b, rot)), speed, t_start)
+                )
     return walkers
 
 
@@ -598,7 +756,9 @@ def roundabout(rng: np.random.Generator) -> Recipe:
     path = path_from(design, roadmap, lanes)
     s_ego = design.lane(lanes[0]).length - float(rng.uniform(10.0, 30.0)) - EGO.front_length - speed * LEAD_IN
     ego = EgoSpec(path, max(s_ego, 2.0), speed, expert(rng, roads.URBAN_SPEED * 0.9))
-    vehicles, spawners = _junction_traffic(design, rng, exclude_arm=arm, moves=("straight",), density=float(rng.uniform(0.3, 0.7)))
+    vehicles, spawners = _junction_traffic(
+        design, rng, exclude_arm=arm, moves=("straight",), density=float(rng.uniform(0.3, 0.7))
+    )
     spec = SceneSpec(design=design, roadmap=roadmap, plan=None, ego=ego, vehicles=vehicles, spawners=spawners)
     route = ids(lanes)
     return Recipe(spec, route, check=_enters_check(route[1]), tag=f"exit {exit_number}")

@@ -12,6 +12,7 @@ junction arm ``k`` lies at angle ``k * 90`` degrees from the junction centre.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
@@ -100,15 +101,32 @@ def _rotate(points: np.ndarray, angle: float) -> np.ndarray:
 
 def moved_lane(lane: AbstractLane, angle: float, offset: np.ndarray) -> AbstractLane:
     """A copy of ``lane`` rotated by ``angle`` about the origin, then translated by ``offset``."""
-    common = {"width": lane.width, "line_types": lane.line_types, "forbidden": lane.forbidden, "speed_limit": lane.speed_limit}
+    common = {
+        "width": lane.width,
+        "line_types": lane.line_types,
+        "forbidden": lane.forbidden,
+        "speed_limit": lane.speed_limit,
+    }
     if isinstance(lane, SineLane):
-        return SineLane(_rotate(lane.start, angle) + offset, _rotate(lane.end, angle) + offset,
-                        lane.amplitude, lane.pulsation, lane.phase, **common)
+        return SineLane(
+            _rotate(lane.start, angle) + offset,
+            _rotate(lane.end, angle) + offset,
+            lane.amplitude,
+            lane.pulsation,
+            lane.phase,
+            **common,
+        )
     if isinstance(lane, StraightLane):
         return StraightLane(_rotate(lane.start, angle) + offset, _rotate(lane.end, angle) + offset, **common)
     if isinstance(lane, CircularLane):
-        return CircularLane(_rotate(lane.center, angle) + offset, lane.radius, lane.start_phase + angle,
-                            lane.end_phase + angle, clockwise=lane.clockwise, **common)
+        return CircularLane(
+            _rotate(lane.center, angle) + offset,
+            lane.radius,
+            lane.start_phase + angle,
+            lane.end_phase + angle,
+            clockwise=lane.clockwise,
+            **common,
+        )
     raise TypeError(f"cannot move a {type(lane).__name__}")
 
 
@@ -153,7 +171,9 @@ def _add_arc_block(design, start, end, pose, radius, turn, lanes, width, meta_fn
     phase0 = pose[2] - side * np.pi / 2
     for i in range(lanes):
         r = radius - side * i * width
-        lane = CircularLane(center, r, phase0, phase0 + turn, clockwise=turn > 0, width=width, line_types=_line_types(i, lanes))
+        lane = CircularLane(
+            center, r, phase0, phase0 + turn, clockwise=turn > 0, width=width, line_types=_line_types(i, lanes)
+        )
         design.add(start, end, lane, meta_fn(i))
     end_point = center + radius * np.array([np.cos(phase0 + turn), np.sin(phase0 + turn)])
     return np.array([end_point[0], end_point[1], pose[2] + turn])
@@ -171,7 +191,7 @@ def straight_highway(rng: np.random.Generator) -> RoadDesign:
     design = _design("straight_highway", info={"lanes": lanes, "width": width, "speed_limit": speed})
     pose = np.array([0.0, 0.0, 0.0])
     nodes = [f"h{i}" for i in range(6)]
-    for a, b in zip(nodes, nodes[1:], strict=False):
+    for a, b in itertools.pairwise(nodes):
         pose = _add_straight_block(design, a, b, pose, 200.0, lanes, width, lambda i: LaneMeta(speed))
     _highway_paths(design, nodes, lanes)
     return place(design, rng)
@@ -187,7 +207,7 @@ def curved_highway(rng: np.random.Generator) -> RoadDesign:
     sign = float(rng.choice([-1.0, 1.0]))
     pieces = [("s", 150.0), ("a", sign), ("s", 120.0), ("a", -sign), ("s", 150.0), ("a", sign), ("s", 150.0)]
     nodes = [f"h{i}" for i in range(len(pieces) + 1)]
-    for (kind, value), a, b in zip(pieces, nodes, nodes[1:], strict=False):
+    for (kind, value), (a, b) in zip(pieces, itertools.pairwise(nodes), strict=False):
         if kind == "s":
             pose = _add_straight_block(design, a, b, pose, value, lanes, width, lambda i: LaneMeta(speed))
         else:
@@ -199,7 +219,7 @@ def curved_highway(rng: np.random.Generator) -> RoadDesign:
 
 
 def _highway_paths(design: RoadDesign, nodes: list[str], lanes: int) -> None:
-    design.info["segments"] = list(zip(nodes, nodes[1:], strict=False))
+    design.info["segments"] = list(itertools.pairwise(nodes))
     for i in range(lanes):
         design.paths[f"lane{i}"] = [(a, b, i) for a, b in design.info["segments"]]
 
@@ -216,20 +236,52 @@ def merge_highway(rng: np.random.Generator) -> RoadDesign:
     pose = _add_straight_block(design, "a", "b", pose, 260.0, lanes, width, main)
     accel_length = float(rng.uniform(150.0, 220.0))
     start_b = pose.copy()
-    design.add("b", "c", StraightLane(start_b[:2] - [0.0, width], start_b[:2] - [0.0, width] + [accel_length, 0.0],
-                                      width=width, line_types=(_S, _C)), LaneMeta(speed, forbidden=True))
+    design.add(
+        "b",
+        "c",
+        StraightLane(
+            start_b[:2] - [0.0, width],
+            start_b[:2] - [0.0, width] + [accel_length, 0.0],
+            width=width,
+            line_types=(_S, _C),
+        ),
+        LaneMeta(speed, forbidden=True),
+    )
     for i in range(lanes):
         a = start_b[:2] + [0.0, i * width]
-        design.add("b", "c", StraightLane(a, a + [accel_length, 0.0], width=width, line_types=_line_types(i + 1, lanes + 1)), main(i))
+        design.add(
+            "b",
+            "c",
+            StraightLane(a, a + [accel_length, 0.0], width=width, line_types=_line_types(i + 1, lanes + 1)),
+            main(i),
+        )
     pose = np.array([start_b[0] + accel_length, 0.0, 0.0])
     pose = _add_straight_block(design, "c", "d", pose, 450.0, lanes, width, main)
     amplitude, sine_length = 5.5, 110.0
     y_ramp = -width - 2 * amplitude
     x_join = start_b[0]
-    design.add("r0", "r1", StraightLane([x_join - sine_length - 150.0, y_ramp], [x_join - sine_length, y_ramp], width=width,
-                                        line_types=(_C, _C)), LaneMeta(ramp_speed))
-    design.add("r1", "b", SineLane([x_join - sine_length, y_ramp + amplitude], [x_join, y_ramp + amplitude], amplitude,
-                                   np.pi / sine_length, -np.pi / 2, width=width, line_types=(_C, _C)), LaneMeta(ramp_speed))
+    design.add(
+        "r0",
+        "r1",
+        StraightLane(
+            [x_join - sine_length - 150.0, y_ramp], [x_join - sine_length, y_ramp], width=width, line_types=(_C, _C)
+        ),
+        LaneMeta(ramp_speed),
+    )
+    design.add(
+        "r1",
+        "b",
+        SineLane(
+            [x_join - sine_length, y_ramp + amplitude],
+            [x_join, y_ramp + amplitude],
+            amplitude,
+            np.pi / sine_length,
+            -np.pi / 2,
+            width=width,
+            line_types=(_C, _C),
+        ),
+        LaneMeta(ramp_speed),
+    )
     design.paths["ramp"] = [("r0", "r1", 0), ("r1", "b", 0), ("b", "c", 0)]
     for i in range(lanes):
         design.paths[f"lane{i}"] = [("a", "b", i), ("b", "c", i + 1), ("c", "d", i)]
@@ -264,10 +316,18 @@ def _junction(rng, *, arms, signalised, crosswalks, family) -> RoadDesign:
     for k in arms:
         rot = _arm_frame(k)
         group = (k % 2) if signalised else -1
-        inc = design.add(f"o{k}", f"i{k}", StraightLane(_rotate([d + approach, w / 2], rot), _rotate([d, w / 2], rot), width=w, line_types=(_S, _C)),
-                         LaneMeta(URBAN_SPEED))
-        design.add(f"x{k}", f"e{k}", StraightLane(_rotate([d, -w / 2], rot), _rotate([d + approach, -w / 2], rot), width=w, line_types=(_N, _C)),
-                   LaneMeta(URBAN_SPEED))
+        inc = design.add(
+            f"o{k}",
+            f"i{k}",
+            StraightLane(_rotate([d + approach, w / 2], rot), _rotate([d, w / 2], rot), width=w, line_types=(_S, _C)),
+            LaneMeta(URBAN_SPEED),
+        )
+        design.add(
+            f"x{k}",
+            f"e{k}",
+            StraightLane(_rotate([d, -w / 2], rot), _rotate([d + approach, -w / 2], rot), width=w, line_types=(_N, _C)),
+            LaneMeta(URBAN_SPEED),
+        )
         if signalised:
             design.stop_lines.append((inc, approach - stop_back, group))
         if crosswalks:
@@ -284,11 +344,40 @@ def _add_connectors(design: RoadDesign, k: int, arms, d: float, w: float, signal
     stem = not signalised and k not in main_road
     group = (k % 2) if signalised else -1
     moves = {
-        "straight": ((k + 2) % 4, StraightLane(_rotate([d, w / 2], rot), _rotate([-d, w / 2], rot), width=w, line_types=(_N, _N)), 3, URBAN_SPEED),
-        "right": ((k + 1) % 4, CircularLane(_rotate([d, d], rot), d - w / 2, rot - np.pi / 2, rot - np.pi, clockwise=False, width=w,
-                                            line_types=(_N, _N)), 2, 6.0),
-        "left": ((k + 3) % 4, CircularLane(_rotate([d, -d], rot), d + w / 2, rot + np.pi / 2, rot + np.pi, clockwise=True, width=w,
-                                           line_types=(_N, _N)), 1, 7.0),
+        "straight": (
+            (k + 2) % 4,
+            StraightLane(_rotate([d, w / 2], rot), _rotate([-d, w / 2], rot), width=w, line_types=(_N, _N)),
+            3,
+            URBAN_SPEED,
+        ),
+        "right": (
+            (k + 1) % 4,
+            CircularLane(
+                _rotate([d, d], rot),
+                d - w / 2,
+                rot - np.pi / 2,
+                rot - np.pi,
+                clockwise=False,
+                width=w,
+                line_types=(_N, _N),
+            ),
+            2,
+            6.0,
+        ),
+        "left": (
+            (k + 3) % 4,
+            CircularLane(
+                _rotate([d, -d], rot),
+                d + w / 2,
+                rot + np.pi / 2,
+                rot + np.pi,
+                clockwise=True,
+                width=w,
+                line_types=(_N, _N),
+            ),
+            1,
+            7.0,
+        ),
     }
     for move, (target, lane, rank, limit) in moves.items():
         if target not in arms:
@@ -310,25 +399,66 @@ def roundabout(rng: np.random.Generator) -> RoadDesign:
     ring_angles = {}
     for k in range(4):
         rot = _arm_frame(k)
-        entry, exit_, along = _fillets(radius, fillet, offset)
+        entry, exit_, _ = _fillets(radius, fillet, offset)
         ring_angles[k] = (rot + exit_["ring_angle"], rot + entry["ring_angle"])
         t1 = _rotate(entry["line_point"], rot)
-        design.add(f"a{k}", f"n{k}", StraightLane(t1 + _rotate([approach, 0.0], rot), t1, width=w, line_types=(_S, _C)), LaneMeta(URBAN_SPEED))
-        design.add(f"n{k}", f"r{k}e", CircularLane(_rotate(entry["center"], rot), fillet, entry["phase0"] + rot, entry["phase1"] + rot,
-                                                   clockwise=False, width=w, line_types=(_N, _C)),
-                   LaneMeta(7.0, is_intersection=True, junction="R", rank=0))
-        design.add(f"r{k}x", f"m{k}", CircularLane(_rotate(exit_["center"], rot), fillet, exit_["phase0"] + rot, exit_["phase1"] + rot,
-                                                   clockwise=False, width=w, line_types=(_N, _C)),
-                   LaneMeta(7.0, is_intersection=True, junction="R", rank=1))
+        design.add(
+            f"a{k}",
+            f"n{k}",
+            StraightLane(t1 + _rotate([approach, 0.0], rot), t1, width=w, line_types=(_S, _C)),
+            LaneMeta(URBAN_SPEED),
+        )
+        design.add(
+            f"n{k}",
+            f"r{k}e",
+            CircularLane(
+                _rotate(entry["center"], rot),
+                fillet,
+                entry["phase0"] + rot,
+                entry["phase1"] + rot,
+                clockwise=False,
+                width=w,
+                line_types=(_N, _C),
+            ),
+            LaneMeta(7.0, is_intersection=True, junction="R", rank=0),
+        )
+        design.add(
+            f"r{k}x",
+            f"m{k}",
+            CircularLane(
+                _rotate(exit_["center"], rot),
+                fillet,
+                exit_["phase0"] + rot,
+                exit_["phase1"] + rot,
+                clockwise=False,
+                width=w,
+                line_types=(_N, _C),
+            ),
+            LaneMeta(7.0, is_intersection=True, junction="R", rank=1),
+        )
         t4 = _rotate(exit_["line_point"], rot)
-        design.add(f"m{k}", f"z{k}", StraightLane(t4, t4 + _rotate([approach, 0.0], rot), width=w, line_types=(_N, _C)), LaneMeta(URBAN_SPEED))
+        design.add(
+            f"m{k}",
+            f"z{k}",
+            StraightLane(t4, t4 + _rotate([approach, 0.0], rot), width=w, line_types=(_N, _C)),
+            LaneMeta(URBAN_SPEED),
+        )
     for k in range(4):
         x_angle, e_angle = ring_angles[k]
         next_x = ring_angles[(k + 1) % 4][0] + (2 * np.pi if k == 3 else 0.0)
         ring = LaneMeta(8.0, is_intersection=True, junction="R", rank=2)
-        design.add(f"r{k}x", f"r{k}e", CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=w, line_types=(_C, _N)), ring)
-        design.add(f"r{k}e", f"r{(k + 1) % 4}x", CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=w,
-                                                           line_types=(_C, _N)), dataclasses.replace(ring))
+        design.add(
+            f"r{k}x",
+            f"r{k}e",
+            CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=w, line_types=(_C, _N)),
+            ring,
+        )
+        design.add(
+            f"r{k}e",
+            f"r{(k + 1) % 4}x",
+            CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=w, line_types=(_C, _N)),
+            dataclasses.replace(ring),
+        )
     for k in range(4):
         for n_exit in (1, 2, 3):
             j = (k + n_exit) % 4

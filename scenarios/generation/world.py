@@ -138,8 +138,11 @@ class World:
         self.spec = spec
         self.rng = rng
         self.t = -(HISTORY_STEPS + WARMUP_STEPS) * SIM_DT
-        self.road = FastRoad(spec.design.network, np_random=np.random.RandomState(int(rng.integers(2**31))),
-                         neighbour_vehicles_connected_lanes=True)
+        self.road = FastRoad(
+            spec.design.network,
+            np_random=np.random.RandomState(int(rng.integers(2**31))),
+            neighbour_vehicles_connected_lanes=True,
+        )
         self.control = TrafficControl(spec.roadmap, self._light_state)
         self.next_id = 1
         self.tracks: dict[int, _Track] = {}
@@ -147,7 +150,9 @@ class World:
         self.statics: dict[int, StaticSpec] = {}
         self.walkers: dict[int, WalkerSpec] = {}
         self._users: list[RoadUser] = []
-        self._spawn_due = {id(sp): float(rng.exponential(1.0 / sp.rate)) + self.t for sp in spec.spawners if sp.rate > 0}
+        self._spawn_due = {
+            id(sp): float(rng.exponential(1.0 / sp.rate)) + self.t for sp in spec.spawners if sp.rate > 0
+        }
         self.ego = self._make_ego(spec.ego)
         for vehicle in spec.vehicles:
             self.add_vehicle(vehicle)
@@ -182,8 +187,17 @@ class World:
     def add_vehicle(self, spec: VehicleSpec) -> int:
         """Put a background vehicle on the road; returns its track id."""
         lane = self.road.network.get_lane(spec.lane)
-        vehicle = TrafficVehicle(self.road, lane.position(spec.s, 0.0), lane.heading_at(spec.s), spec.speed, spec.params,
-                                 self.control, length=spec.length, width=spec.width, enable_lane_change=spec.lane_changes)
+        vehicle = TrafficVehicle(
+            self.road,
+            lane.position(spec.s, 0.0),
+            lane.heading_at(spec.s),
+            spec.speed,
+            spec.params,
+            self.control,
+            length=spec.length,
+            width=spec.width,
+            enable_lane_change=spec.lane_changes,
+        )
         vehicle.route = list(spec.route)
         vehicle.target_lane_index = spec.lane
         vehicle.lane_index = spec.lane
@@ -218,8 +232,12 @@ class World:
                 self._record(step)
                 lights.append([int(s) for s in self.spec.plan.states_at(self.t)] if self.spec.plan else [])
             self._tick()
-        light_array = np.array(lights, dtype=np.int8).T.reshape(len(self.spec.plan.groups) if self.spec.plan else 0, num_steps)
-        return SimulationLog(np.round(ego_log, LOG_DECIMALS), self.tracks, light_array, num_steps, self.ego.lane_changes)
+        light_array = np.array(lights, dtype=np.int8).T.reshape(
+            len(self.spec.plan.groups) if self.spec.plan else 0, num_steps
+        )
+        return SimulationLog(
+            np.round(ego_log, LOG_DECIMALS), self.tracks, light_array, num_steps, self.ego.lane_changes
+        )
 
     def _tick(self) -> None:
         for trigger in self.spec.triggers:
@@ -287,7 +305,10 @@ class World:
     def _clear_at(self, lane: LaneIndex, s: float, speed: float) -> bool:
         hw_lane = self.road.network.get_lane(lane)
         for vehicle in self.road.vehicles:
-            if vehicle.lane_index == lane and abs(hw_lane.local_coordinates(vehicle.position)[0] - s) < 15.0 + 1.5 * speed:
+            if (
+                vehicle.lane_index == lane
+                and abs(hw_lane.local_coordinates(vehicle.position)[0] - s) < 15.0 + 1.5 * speed
+            ):
                 return False
         return True
 
@@ -300,7 +321,13 @@ def _walker_state(walker: WalkerSpec, t: float) -> tuple[float, float, float, fl
     moving = 0.0 < (t - walker.t_start) * walker.speed < length
     x, y = walker.start + travelled * direction
     v = walker.speed if moving else 0.0
-    return float(x), float(y), float(wrap_angle(np.arctan2(direction[1], direction[0]))), v * direction[0], v * direction[1]
+    return (
+        float(x),
+        float(y),
+        float(wrap_angle(np.arctan2(direction[1], direction[0]))),
+        v * direction[0],
+        v * direction[1],
+    )
 
 
 def to_track_arrays(log: SimulationLog) -> dict[str, np.ndarray]:

@@ -1,0 +1,5 @@
+"""``python -m metis_eval`` runs the CLI."""
+
+from metis_eval.cli import main
+
+main()

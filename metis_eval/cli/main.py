@@ -1,0 +1,38 @@
+"""Entry point of the ``metis-eval`` command.
+
+Examples::
+
+    metis-eval scenarios list --suite mini --format json
+    metis-eval scenarios show mini-00003-cut_in --png cut_in.png
+    metis-eval scenarios generate --suite navtest --num 50 --workers 2
+"""
+
+from __future__ import annotations
+
+import os
+
+import typer
+
+from metis_eval import __version__
+from metis_eval.cli import scenarios_cmd
+
+app = typer.Typer(
+    name="metis-eval",
+    help="NAVSIM-style closed-loop driving evaluation with the Metis world-action model.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(scenarios_cmd.app, name="scenarios")
+
+
+@app.command()
+def version() -> None:
+    """Print the evaluator version."""
+    typer.echo(__version__)
+
+
+def main() -> None:
+    """Run the CLI (the console script)."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # never "dummy": it renders blank frames
+    app()

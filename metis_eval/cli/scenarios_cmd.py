@@ -1,0 +1,170 @@
+"""``metis-eval scenarios``: generate, list and show scenario suites."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from scenarios import suites
+from scenarios.mcap_util import McapFileError
+
+app = typer.Typer(help="Generate, list and inspect scenario suites.", no_args_is_help=True)
+console = Console(stderr=True, soft_wrap=True)
+
+
+@app.command()
+def generate(
+    suite: Annotated[str, typer.Option(help="Suite name: mini, navtrain, navtest or navhard.")],
+    num: Annotated[int | None, typer.Option(help="Number of scenes (default: the suite's).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Base seed (default: the suite's).")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Root directory (default: $METIS_EVAL_DATA or ./generated/scenarios).")
+    ] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
+) -> None:
+    """Generate a suite: scenes as MCAP files plus manifest.json, with a progress bar."""
+    try:
+        spec = suites.suite_spec(suite)
+    except KeyError as err:
+        raise typer.BadParameter(str(err.args[0]), param_hint="--suite") from None
+    total = num or spec.num_scenes
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task(f"generating {suite}", total=total)
+        manifest = suites.generate_suite(
+            suite, num_scenes=total, seed=seed, out=out, workers=workers, progress=lambda record: bar.advance(task)
+        )
+    data = json.loads(manifest.read_text())
+    console.print(
+        f"[green]wrote {data['num_scenes']} scenes[/] to {manifest.parent} "
+        f"({sum(r['bytes'] for r in data['scenes']) / 1e6:.1f} MB); "
+        f"{data['rejected_attempts']} attempts failed their self-checks and were regenerated with the next seed"
+    )
+
+
+@app.command("list")
+def list_(
+    suite: Annotated[str | None, typer.Option(help="List one suite's scenes (default: list the suites).")] = None,
+    root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
+    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+) -> None:
+    """List suites, or the scenes of one suite (id, type, family, agents, variants)."""
+    if format not in ("table", "json"):
+        raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
+    if suite is None:
+        rows = [_suite_row(name, root) for name in suites.SUITES]
+        if format == "json":
+            typer.echo(json.dumps(rows, indent=1))
+            return
+        table = Table("suite", "scenes", "available", "description")
+        for row in rows:
+            table.add_row(row["suite"], str(row["num_scenes"]), "yes" if row["available"] else "no", row["description"])
+        Console().print(table)
+        return
+    loaded = _load(suite, root)
+    scenes = [
+        {k: row[k] for k in ("id", "type", "family", "seed", "num_agents", "num_variants", "content_hash")}
+        | {"file": str(loaded.root / row["file"])}
+        for row in loaded.manifest["scenes"]
+    ]
+    if format == "json":
+        typer.echo(json.dumps(scenes, indent=1))
+        return
+    table = Table("id", "type", "family", "agents", "variants", "hash", title=f"{suite} ({len(scenes)} scenes)")
+    for row in scenes:
+        table.add_row(
+            row["id"],
+            row["type"],
+            row["family"],
+            str(row["num_agents"]),
+            str(row["num_variants"]),
+            row["content_hash"][:12],
+        )
+    Console().print(table)
+
+
+def _suite_row(name: str, root: Path | None) -> dict:
+    spec = suites.SUITES[name]
+    available = (suites.suite_dir(name, root) / "manifest.json").exists()
+    return {"suite": name, "num_scenes": spec.num_scenes, "available": available, "description": spec.description}
+
+
+def _load(suite: str, root: Path | None) -> suites.Suite:
+    try:
+        return suites.load_suite(suite, root)
+    except KeyError as err:
+        raise typer.BadParameter(str(err.args[0]), param_hint="--suite") from None
+    except (FileNotFoundError, ValueError) as err:
+        console.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
+
+
+@app.command()
+def show(
+    scene_id: Annotated[
+        str, typer.Argument(help="Scene id, e.g. mini-00003-cut_in, or a path to a scenario .mcap file.")
+    ],
+    png: Annotated[Path | None, typer.Option(help="Also draw the map, tracks and route to this PNG.")] = None,
+    root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
+    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+) -> None:
+    """Summarise one scene; optionally draw it."""
+    from scenarios.mcap_io import read_scenario
+
+    try:
+        if scene_id.endswith(".mcap"):
+            scenario = read_scenario(scene_id)
+        else:
+            suite, _ = suites.find_scene(scene_id, root)
+            scenario = suite.load(scene_id)
+    except (KeyError, FileNotFoundError, ValueError, McapFileError) as err:
+        console.print(f"[red]error:[/] {err.args[0] if isinstance(err, KeyError) else err}")
+        raise typer.Exit(2) from None
+    summary = scene_summary(scenario)
+    if format == "json":
+        typer.echo(json.dumps(summary, indent=1))
+    else:
+        table = Table("field", "value", title=scenario.id, show_header=False)
+        for key, value in summary.items():
+            table.add_row(key, str(value))
+        Console().print(table)
+    if png is not None:
+        from scenarios.plotting import plot_scenario
+
+        console.print(f"wrote {plot_scenario(scenario, png)}")
+
+
+def scene_summary(scenario) -> dict:
+    """The facts ``scenarios show`` prints."""
+    ego = scenario.current_ego_state
+    return {
+        "id": scenario.id,
+        "type": scenario.scenario_type.value,
+        "family": scenario.family,
+        "kind": scenario.kind.value,
+        "seed": scenario.seed,
+        "generator_version": scenario.generator_version,
+        "steps": scenario.num_steps,
+        "duration_s": round((scenario.num_steps - 1) * scenario.dt, 1),
+        "current_time_index": scenario.current_index,
+        "ego_speed_mps": round(float(ego[3]), 2),
+        "instruction": scenario.instruction,
+        "agents": scenario.tracks.num_agents,
+        "lanes": len(scenario.roadmap.lanes),
+        "light_groups": scenario.lights.num_groups,
+        "route_lanes": len(scenario.route.lane_ids),
+        "stage2_variants": len(scenario.variants),
+        "content_hash": scenario.content_hash,
+    }

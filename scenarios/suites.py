@@ -1,0 +1,312 @@
+"""Scenario suites: named, seeded collections of scenes with a manifest of content hashes.
+
+A suite directory holds ``manifest.json`` and ``scenes/<id>.mcap``. The manifest records the
+generator version, the seeds, every scene's id, type, content hash and file sha256, and every
+rejected attempt, so a suite can be regenerated and checked byte for byte.
+
+``mini`` ships in the repository (``scenarios/data/mini``); the others are generated on demand
+into ``$METIS_EVAL_DATA`` (default ``./generated/scenarios``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import difflib
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from scenarios.generation.generate import GENERATOR_VERSION, SceneRejected, generate_scene
+from scenarios.mcap_io import FORMAT_VERSION, read_scenario, write_scenario
+from scenarios.scenario import Scenario
+from scenarios.types import ScenarioType
+
+SHIPPED_ROOT = Path(__file__).parent / "data"
+MAX_ATTEMPTS = 60
+_T = ScenarioType
+
+
+@dataclasses.dataclass(frozen=True)
+class SuiteSpec:
+    """How a suite is made.
+
+    Attributes:
+        name: Suite name.
+        num_scenes: Default number of scenes.
+        seed: Base seed; scene ``i``, attempt ``a`` uses ``seed * 10_000_000 + i * 100 + a``.
+        types: Scene types, cycled over scene indices.
+        description: One line for ``scenarios list``.
+    """
+
+    name: str
+    num_scenes: int
+    seed: int
+    types: tuple[ScenarioType, ...]
+    description: str
+
+    def scene_type(self, index: int) -> ScenarioType:
+        """Type of scene ``index``."""
+        return self.types[index % len(self.types)]
+
+    def scene_seed(self, index: int, attempt: int) -> int:
+        """Seed of an attempt; suites' seed ranges never overlap."""
+        return self.seed * 10_000_000 + index * 100 + attempt
+
+    def scene_id(self, index: int) -> str:
+        """Stable scene id."""
+        return f"{self.name}-{index:05d}-{self.scene_type(index).value}"
+
+
+ALL_TYPES = tuple(ScenarioType)
+HARD_TYPES = (_T.CUT_IN, _T.HARD_BRAKE_AHEAD, _T.STOPPED_OBSTACLE, _T.UNPROTECTED_LEFT_TURN, _T.MERGE, _T.CROSSING)
+
+SUITES: dict[str, SuiteSpec] = {
+    spec.name: spec
+    for spec in (
+        SuiteSpec(
+            "mini",
+            24,
+            1,
+            ALL_TYPES + (_T.FOLLOWING, _T.LANE_CHANGE, _T.UNPROTECTED_LEFT_TURN, _T.CROSSING),
+            "24 scenes, every type at least twice; ships with the repository",
+        ),
+        SuiteSpec("navtrain", 2000, 2, ALL_TYPES, "training scenes, all types"),
+        SuiteSpec("navtest", 500, 3, ALL_TYPES, "test scenes, all types, seeds disjoint from navtrain"),
+        SuiteSpec("navhard", 200, 4, HARD_TYPES, "safety-critical types with their stage-2 variants"),
+    )
+}
+
+
+def suite_spec(name: str) -> SuiteSpec:
+    """The spec of a named suite.
+
+    Raises:
+        KeyError: For an unknown name, with the closest known names.
+    """
+    if name not in SUITES:
+        close = difflib.get_close_matches(name, list(SUITES), n=3)
+        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+        raise KeyError(f"unknown suite {name!r}{hint} Known suites: {', '.join(SUITES)}")
+    return SUITES[name]
+
+
+def data_root() -> Path:
+    """Where generated suites live: ``$METIS_EVAL_DATA`` or ``./generated/scenarios``."""
+    return Path(os.environ.get("METIS_EVAL_DATA", "generated/scenarios"))
+
+
+def suite_dir(name: str, root: str | os.PathLike | None = None) -> Path:
+    """Directory of a suite: an explicit root, else the shipped copy, else the generated one."""
+    if root is not None:
+        return Path(root) / name
+    shipped = SHIPPED_ROOT / name
+    if (shipped / "manifest.json").exists():
+        return shipped
+    return data_root() / name
+
+
+# ---- generation --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneRecord:
+    """A manifest row."""
+
+    index: int
+    id: str
+    type: str
+    family: str
+    seed: int
+    attempts: int
+    file: str
+    content_hash: str
+    file_sha256: str
+    bytes: int
+    num_agents: int
+    num_variants: int
+    tag: str
+    rejected: tuple[tuple[int, tuple[str, ...]], ...]
+
+
+def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
+    rejected = []
+    for attempt in range(MAX_ATTEMPTS):
+        seed = spec.scene_seed(index, attempt)
+        try:
+            made = generate_scene(spec.scene_type(index), seed, spec.scene_id(index))
+        except SceneRejected as err:
+            rejected.append((seed, tuple(err.problems)))
+            continue
+        scenario = made.scenario
+        path = write_scenario(scenario, out / "scenes" / f"{scenario.id}.mcap")
+        data = path.read_bytes()
+        return SceneRecord(
+            index=index,
+            id=scenario.id,
+            type=scenario.scenario_type.value,
+            family=scenario.family,
+            seed=seed,
+            attempts=attempt + 1,
+            file=f"scenes/{path.name}",
+            content_hash=scenario.content_hash,
+            file_sha256=hashlib.sha256(data).hexdigest(),
+            bytes=len(data),
+            num_agents=scenario.tracks.num_agents,
+            num_variants=len(scenario.variants),
+            tag=made.tag,
+            rejected=tuple(rejected),
+        )
+    raise RuntimeError(
+        f"scene {spec.scene_id(index)}: every one of {MAX_ATTEMPTS} seeds failed its self-checks; "
+        f"last: {rejected[-1][1]}"
+    )
+
+
+def _pin_threads() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def generate_suite(
+    name: str,
+    *,
+    num_scenes: int | None = None,
+    seed: int | None = None,
+    out: str | os.PathLike | None = None,
+    workers: int = 1,
+    progress: Callable[[SceneRecord], None] | None = None,
+) -> Path:
+    """Generate a suite and write its scenes and manifest.
+
+    The output depends only on the suite, the number of scenes, the seed and the generator
+    version, never on ``workers``: every scene is seeded on its own.
+
+    Returns:
+        The manifest path.
+    """
+    spec = suite_spec(name)
+    spec = dataclasses.replace(spec, num_scenes=num_scenes or spec.num_scenes, seed=spec.seed if seed is None else seed)
+    root = Path(out) / name if out is not None else data_root() / name
+    (root / "scenes").mkdir(parents=True, exist_ok=True)
+    records: list[SceneRecord] = []
+    if workers <= 1:
+        for index in range(spec.num_scenes):
+            records.append(_generate_one(spec, index, root))
+            if progress:
+                progress(records[-1])
+    else:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, initializer=_pin_threads) as pool:
+            futures = [pool.submit(_generate_one, spec, index, root) for index in range(spec.num_scenes)]
+            for future in concurrent.futures.as_completed(futures):
+                records.append(future.result())
+                if progress:
+                    progress(records[-1])
+    records.sort(key=lambda r: r.index)
+    return write_manifest(spec, records, root)
+
+
+def write_manifest(spec: SuiteSpec, records: list[SceneRecord], root: Path) -> Path:
+    """Write ``manifest.json`` (deterministic: no timestamps, sorted rows)."""
+    manifest = {
+        "suite": spec.name,
+        "description": spec.description,
+        "generator_version": GENERATOR_VERSION,
+        "format_version": FORMAT_VERSION,
+        "seed": spec.seed,
+        "num_scenes": len(records),
+        "rejected_attempts": sum(len(r.rejected) for r in records),
+        "scenes": [
+            {**dataclasses.asdict(r), "rejected": [{"seed": s, "problems": list(p)} for s, p in r.rejected]}
+            for r in records
+        ],
+    }
+    path = root / "manifest.json"
+    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    return path
+
+
+# ---- loading -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Suite:
+    """A suite on disk.
+
+    Attributes:
+        name: Suite name.
+        root: Its directory.
+        manifest: The parsed manifest.
+    """
+
+    name: str
+    root: Path
+    manifest: dict
+
+    @property
+    def scene_ids(self) -> list[str]:
+        """Scene ids in manifest order."""
+        return [row["id"] for row in self.manifest["scenes"]]
+
+    def row(self, scene_id: str) -> dict:
+        """The manifest row of a scene.
+
+        Raises:
+            KeyError: Naming close ids if the scene is not in the suite.
+        """
+        for row in self.manifest["scenes"]:
+            if row["id"] == scene_id:
+                return row
+        close = difflib.get_close_matches(scene_id, self.scene_ids, n=3)
+        raise KeyError(f"no scene {scene_id!r} in suite {self.name!r}; did you mean {close}?")
+
+    def path(self, scene_id: str) -> Path:
+        """File of a scene."""
+        return self.root / self.row(scene_id)["file"]
+
+    def load(self, scene_id: str) -> Scenario:
+        """Read a scene and check it against the manifest's content hash."""
+        scenario = read_scenario(self.path(scene_id))
+        if scenario.content_hash != self.row(scene_id)["content_hash"]:
+            raise ValueError(f"{self.path(scene_id)}: content hash differs from {self.root / 'manifest.json'}")
+        return scenario
+
+    def scenarios(self) -> Iterator[Scenario]:
+        """Every scene, in manifest order."""
+        for scene_id in self.scene_ids:
+            yield self.load(scene_id)
+
+
+def load_suite(name: str, root: str | os.PathLike | None = None) -> Suite:
+    """Open a suite by name (see :func:`suite_dir` for where it is looked up).
+
+    Raises:
+        FileNotFoundError: If the suite has not been generated, with the command that makes it.
+    """
+    directory = suite_dir(name, root)
+    manifest_path = directory / "manifest.json"
+    if not manifest_path.exists():
+        if name in SUITES:
+            raise FileNotFoundError(
+                f"suite {name!r} not found at {directory}; "
+                f"generate it with: metis-eval scenarios generate --suite {name}"
+            )
+        suite_spec(name)  # raises with suggestions
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{manifest_path}: not valid JSON ({err})") from None
+    for key in ("suite", "scenes", "generator_version"):
+        if key not in manifest:
+            raise ValueError(f"{manifest_path}: missing field {key!r}")
+    return Suite(name=name, root=directory, manifest=manifest)
+
+
+def find_scene(scene_id: str, root: str | os.PathLike | None = None) -> tuple[Suite, str]:
+    """The suite holding ``scene_id`` (its prefix names the suite)."""
+    suite_name = scene_id.split("-", 1)[0]
+    suite = load_suite(suite_name, root)
+    suite.row(scene_id)
+    return suite, scene_id

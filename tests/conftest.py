@@ -1,0 +1,26 @@
+"""Shared fixtures: headless rendering, small generated scenes cached per session."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # never "dummy": blank frames
+
+
+@pytest.fixture(scope="session")
+def generated_scenes():
+    """One generated scene per scenario type (seeded), built once per test session."""
+    from scenarios.generation.generate import SceneRejected, generate_scene
+    from scenarios.types import ScenarioType
+
+    scenes = {}
+    for scene_type in ScenarioType:
+        for seed in range(40):
+            try:
+                scenes[scene_type] = generate_scene(scene_type, 7000 + seed, f"test-{scene_type.value}").scenario
+                break
+            except SceneRejected:
+                continue
+    return scenes
