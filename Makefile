@@ -31,6 +31,7 @@ demo: setup
 
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
+	$(BIN)/python benchmarks/bench_metrics.py
 
 lint: setup
 	$(BIN)/ruff check .

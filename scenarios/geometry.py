@@ -16,28 +16,30 @@ def to_local(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
 
     Args:
         poses: (..., 3) float64 world poses (x, y, heading).
-        origin: (3,) float64 world pose of the frame.
+        origin: (..., 3) float64 world pose of the frame (broadcast against ``poses``).
 
     Returns:
         (..., 3) float64 poses in the frame of ``origin`` (x forward, y left).
     """
-    c, s = np.cos(origin[2]), np.sin(origin[2])
-    dx = poses[..., 0] - origin[0]
-    dy = poses[..., 1] - origin[1]
-    out = np.empty(np.broadcast_shapes(poses.shape), dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
+    c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
+    dx = poses[..., 0] - origin[..., 0]
+    dy = poses[..., 1] - origin[..., 1]
+    out = np.empty(np.broadcast_shapes(poses.shape, origin.shape), dtype=np.float64)
     out[..., 0] = c * dx + s * dy
     out[..., 1] = -s * dx + c * dy
-    out[..., 2] = wrap_angle(poses[..., 2] - origin[2])
+    out[..., 2] = wrap_angle(poses[..., 2] - origin[..., 2])
     return out
 
 
 def to_world(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_local`: map poses in the frame of ``origin`` to the world."""
-    c, s = np.cos(origin[2]), np.sin(origin[2])
-    out = np.empty(np.broadcast_shapes(poses.shape), dtype=np.float64)
-    out[..., 0] = origin[0] + c * poses[..., 0] - s * poses[..., 1]
-    out[..., 1] = origin[1] + s * poses[..., 0] + c * poses[..., 1]
-    out[..., 2] = wrap_angle(poses[..., 2] + origin[2])
+    origin = np.asarray(origin, dtype=np.float64)
+    c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
+    out = np.empty(np.broadcast_shapes(poses.shape, origin.shape), dtype=np.float64)
+    out[..., 0] = origin[..., 0] + c * poses[..., 0] - s * poses[..., 1]
+    out[..., 1] = origin[..., 1] + s * poses[..., 0] + c * poses[..., 1]
+    out[..., 2] = wrap_angle(poses[..., 2] + origin[..., 2])
     return out
 
 

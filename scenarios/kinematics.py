@@ -76,3 +76,269 @@ def bicycle_step(
     out[..., S.YAW_RATE] = out[..., S.VX] * np.tan(out[..., S.STEERING]) / params.wheel_base
     out[..., S.YAW_ACC] = (out[..., S.YAW_RATE] - states[..., S.YAW_RATE]) / dt
     return out
+
+
+# ---- plans to reference poses ---------------------------------------------------------------
+
+
+def interpolate_plan(
+    plan: np.ndarray, initial_state: np.ndarray, plan_dt: float = 0.5, num_steps: int = 40
+) -> np.ndarray:
+    """Reference poses at 10 Hz from plans in the ego frame, with the true initial pose in front.
+
+    Plans are composed with the initial rear-axle pose, the initial pose is prepended at t = 0,
+    and x, y and the unwrapped heading are interpolated linearly (nuPlan's
+    ``InterpolatedTrajectory``), as NAVSIM's ``transform_trajectory`` does.
+
+    Args:
+        plan: (..., num_poses, 3) float64 poses (x, y, heading) in the ego frame at
+            t = plan_dt, 2 plan_dt, ...
+        initial_state: (..., >=3) float64 initial rear-axle pose in the world.
+        plan_dt: Spacing of plan poses in s.
+        num_steps: Number of 0.1 s steps of the reference (40 -> 41 poses).
+
+    Returns:
+        (..., num_steps + 1, 3) float64 world poses at t = 0, 0.1, ..., num_steps * 0.1 s.
+    """
+    from scenarios.geometry import to_world
+
+    plan = np.asarray(plan, dtype=np.float64)
+    origin = np.asarray(initial_state, dtype=np.float64)[..., :3]
+    world = to_world(plan, origin[..., None, :])
+    poses = np.concatenate([origin[..., None, :], world], axis=-2)
+    times = np.arange(poses.shape[-2]) * plan_dt
+    query = np.arange(num_steps + 1) * SIM_DT
+    heading = np.unwrap(poses[..., 2], axis=-1)
+    flat = poses.reshape(-1, poses.shape[-2], 3)
+    flat_heading = heading.reshape(-1, poses.shape[-2])
+    out = np.empty((flat.shape[0], num_steps + 1, 3))
+    for i in range(flat.shape[0]):
+        out[i, :, 0] = np.interp(query, times, flat[i, :, 0])
+        out[i, :, 1] = np.interp(query, times, flat[i, :, 1])
+        out[i, :, 2] = wrap_angle(np.interp(query, times, flat_heading[i]))
+    return out.reshape(*poses.shape[:-2], num_steps + 1, 3)
+
+
+# ---- NAVSIM's batched LQR tracker ------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LqrParameters:
+    """Constants of NAVSIM's ``BatchLQRTracker`` (NAVSIM_SCORING.md section 2).
+
+    Attributes:
+        horizon: Tracking horizon in steps.
+        q_longitudinal: Longitudinal state weight.
+        r_longitudinal: Longitudinal input weight.
+        q_lateral: Lateral state weights (lateral error, heading error, steering).
+        r_lateral: Lateral input weight.
+        jerk_penalty: Regularisation of the velocity fit.
+        curvature_rate_penalty: Regularisation of the curvature fit.
+        initial_curvature_penalty: Regularisation of the initial curvature.
+        stopping_gain: Proportional gain of the stopping controller.
+        stopping_velocity: Below this speed (both reference and actual) the stopping controller acts.
+    """
+
+    horizon: int = 10
+    q_longitudinal: float = 10.0
+    r_longitudinal: float = 1.0
+    q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0)
+    r_lateral: float = 1.0
+    jerk_penalty: float = 1e-4
+    curvature_rate_penalty: float = 1e-2
+    initial_curvature_penalty: float = 1e-10
+    stopping_gain: float = 0.5
+    stopping_velocity: float = 0.2
+
+
+DEFAULT_LQR = LqrParameters()
+
+
+def _difference_matrix(n: int) -> np.ndarray:
+    """(n - 1, n) first differences."""
+    return np.eye(n - 1, n, 1) - np.eye(n - 1, n)
+
+
+def fit_velocity_profile(poses: np.ndarray, params: LqrParameters = DEFAULT_LQR, dt: float = SIM_DT) -> np.ndarray:
+    """Regularised least-squares speeds along reference poses (nuPlan's velocity fit).
+
+    Unknowns are the initial speed and accelerations a_0..a_{M-2} with
+    v_k = v_0 + dt * sum_{i<k} a_i; each displacement is modelled as
+    [cos theta_k, sin theta_k] * v_k * dt; jerk (a_{i+1} - a_i) is penalised.
+
+    Args:
+        poses: (P, M + 1, 3) reference poses.
+
+    Returns:
+        (P, M) speeds v_0..v_{M-1}.
+    """
+    displacements = np.diff(poses[..., :2], axis=-2)  # (P, M, 2)
+    m = displacements.shape[-2]
+    headings = poses[..., :m, 2]
+    cos, sin = np.cos(headings), np.sin(headings)
+    # A: (P, 2M, M) with column 0 for v0 and columns 1..k for the accelerations before step k.
+    lower = np.tril(np.ones((m, m - 1)), -1) * dt * dt  # row k has dt^2 in columns < k
+    a = np.zeros((poses.shape[0], 2 * m, m))
+    a[:, 0::2, 0] = cos * dt
+    a[:, 1::2, 0] = sin * dt
+    a[:, 0::2, 1:] = cos[..., None] * lower
+    a[:, 1::2, 1:] = sin[..., None] * lower
+    r = np.concatenate([np.zeros((m - 2, 1)), _difference_matrix(m - 1)], axis=1)
+    a_t = a.transpose(0, 2, 1)
+    normal = a_t @ a + params.jerk_penalty * (r.T @ r)
+    y = displacements.reshape(poses.shape[0], 2 * m, 1)
+    # The regularised normal matrix is positive definite: a solve equals NAVSIM's pinv up to rounding.
+    x = np.linalg.solve(normal, a_t @ y)[..., 0]
+    return x[:, :1] + np.concatenate([np.zeros((x.shape[0], 1)), np.cumsum(x[:, 1:] * dt, axis=1)], axis=1)
+
+
+def fit_curvature_profile(
+    poses: np.ndarray, speeds: np.ndarray, params: LqrParameters = DEFAULT_LQR, dt: float = SIM_DT
+) -> np.ndarray:
+    """Regularised least-squares curvatures along reference poses (nuPlan's curvature fit).
+
+    Unknowns are kappa_0 and curvature rates; each heading increment is modelled as
+    v_k * dt * kappa_k; curvature rates and (weakly) kappa_0 are penalised.
+
+    Returns:
+        (P, M) curvatures kappa_0..kappa_{M-1}.
+    """
+    dheading = wrap_angle(np.diff(poses[..., 2], axis=-1))  # (P, M)
+    m = dheading.shape[-1]
+    lower = np.tril(np.ones((m, m - 1)), -1) * dt * dt
+    a = np.zeros((poses.shape[0], m, m))
+    a[:, :, 0] = speeds * dt
+    a[:, :, 1:] = speeds[..., None] * lower
+    q = np.diag([params.initial_curvature_penalty] + [params.curvature_rate_penalty] * (m - 1))
+    a_t = a.transpose(0, 2, 1)
+    x = np.linalg.solve(a_t @ a + q, a_t @ dheading[..., None])[..., 0]
+    return x[:, :1] + np.concatenate([np.zeros((x.shape[0], 1)), np.cumsum(x[:, 1:] * dt, axis=1)], axis=1)
+
+
+def lqr_commands(
+    states: np.ndarray,
+    reference: np.ndarray,
+    speeds: np.ndarray,
+    curvatures: np.ndarray,
+    step: int,
+    params: LqrParameters = DEFAULT_LQR,
+    bicycle: BicycleParameters = DEFAULT_BICYCLE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(acceleration, steering rate) commands of the tracker at ``step`` for every proposal.
+
+    Args:
+        states: (P, 11) current states.
+        reference: (P, M + 1, 3) reference poses (time-indexed).
+        speeds: (P, M) fitted speed profile.
+        curvatures: (P, M) fitted curvature profile.
+        step: Current step index k.
+    """
+    dt, n = bicycle.dt, params.horizon
+    m = speeds.shape[1]
+    r = min(step + n, m - 1)
+    v_ref = speeds[:, r]
+    window = np.concatenate(
+        [curvatures[:, step:r], np.repeat(curvatures[:, r : r + 1], n - (r - step), axis=1)], axis=1
+    )
+    v = states[:, S.VX]
+    accel = (
+        -(1.0 / (n * dt * params.q_longitudinal * n * dt + params.r_longitudinal))
+        * (n * dt)
+        * params.q_longitudinal
+        * (v - v_ref)
+    )
+
+    ref_pose = reference[:, step]
+    dx, dy = states[:, S.X] - ref_pose[:, 0], states[:, S.Y] - ref_pose[:, 1]
+    lateral = -dx * np.sin(ref_pose[:, 2]) + dy * np.cos(ref_pose[:, 2])
+    heading_error = wrap_angle(states[:, S.HEADING] - ref_pose[:, 2])
+    x0 = np.stack([lateral, heading_error, states[:, S.STEERING]], axis=1)  # (P, 3)
+
+    # Compose the horizon's affine dynamics. Each A_j is unit upper triangular with entries
+    # (0,1) = v_j dt and (1,2) = v_j dt / L, so the product keeps that form plus a (0,2) term:
+    # tracking the three scalars (a, b, c) is the 3x3 matrix product, done per proposal.
+    g1, g2 = np.zeros_like(v), np.zeros_like(v)
+    a_sum, b_sum, c_sum = np.zeros_like(v), np.zeros_like(v), np.zeros_like(v)
+    input1, input2, input3 = np.zeros_like(v), np.zeros_like(v), np.zeros_like(v)
+    for j in range(n):
+        vj = v + j * dt * accel
+        aj, bj = vj * dt, vj * dt / bicycle.wheel_base
+        gamma = -vj * window[:, j] * dt
+        c_sum = c_sum + aj * b_sum
+        a_sum, b_sum = a_sum + aj, b_sum + bj
+        input1, input2 = input1 + aj * input2, input2 + bj * input3
+        input3 = input3 + dt
+        g1, g2 = g1 + aj * g2, g2 + gamma
+    error = np.stack(
+        [
+            x0[:, 0] + a_sum * x0[:, 1] + c_sum * x0[:, 2] + g1,
+            x0[:, 1] + b_sum * x0[:, 2] + g2,
+            x0[:, 2],
+        ],
+        axis=1,
+    )
+    b_total = np.stack([input1, input2, input3], axis=1)
+    error[:, 1] = wrap_angle(error[:, 1])
+    error[:, 2] = wrap_angle(error[:, 2])
+    q = np.asarray(params.q_lateral)
+    gain = np.sum(b_total * q * b_total, axis=1) + params.r_lateral
+    steering_rate = -np.sum(b_total * q * error, axis=1) / gain
+
+    stopping = (v_ref <= params.stopping_velocity) & (v <= params.stopping_velocity)
+    accel = np.where(stopping, -params.stopping_gain * (v - v_ref), accel)
+    steering_rate = np.where(stopping, 0.0, steering_rate)
+    return accel, steering_rate
+
+
+def simulate_reference(
+    reference: np.ndarray,
+    initial_state: np.ndarray,
+    params: LqrParameters = DEFAULT_LQR,
+    bicycle: BicycleParameters = DEFAULT_BICYCLE,
+) -> np.ndarray:
+    """Track reference poses with the LQR on the kinematic bicycle (NAVSIM's ``PDMSimulator``).
+
+    Args:
+        reference: (P, M + 1, 3) reference poses at 0.1 s, starting at the initial pose.
+        initial_state: (11,) or (P, 11) initial state (NAVSIM zeroes steering, yaw rate and yaw
+            acceleration of the logged start; pass it that way).
+
+    Returns:
+        (P, M + 1, 11) simulated states; index 0 is the initial state.
+    """
+    reference = np.asarray(reference, dtype=np.float64)
+    p, length = reference.shape[0], reference.shape[1]
+    states = np.zeros((p, length, 11))
+    states[:, 0] = np.broadcast_to(initial_state, (p, 11))
+    speeds = fit_velocity_profile(reference, params, bicycle.dt)
+    curvatures = fit_curvature_profile(reference, speeds, params, bicycle.dt)
+    for k in range(length - 1):
+        accel, steering_rate = lqr_commands(states[:, k], reference, speeds, curvatures, k, params, bicycle)
+        states[:, k + 1] = bicycle_step(states[:, k], accel, steering_rate, bicycle)
+    return states
+
+
+def tracking_start_state(logged_state: np.ndarray) -> np.ndarray:
+    """NAVSIM's initial state from a logged one.
+
+    Pose, velocity and acceleration are kept; steering, steering rate, yaw rate and yaw
+    acceleration are set to 0, as ``ego_status_to_ego_state`` does.
+    """
+    state = np.array(logged_state, dtype=np.float64, copy=True)
+    state[..., [S.STEERING, S.STEERING_RATE, S.YAW_RATE, S.YAW_ACC]] = 0.0
+    return state
+
+
+def simulate_plans(plans: np.ndarray, logged_state: np.ndarray, plan_dt: float = 0.5) -> np.ndarray:
+    """Simulate plans in the ego frame from a logged state: interpolate to 10 Hz, then track.
+
+    Args:
+        plans: (P, 8, 3) plans in the ego frame of ``logged_state``.
+        logged_state: (11,) the true state at planning time.
+
+    Returns:
+        (P, 41, 11) simulated states.
+    """
+    start = tracking_start_state(logged_state)
+    reference = interpolate_plan(plans, np.broadcast_to(start, (plans.shape[0], 11)), plan_dt)
+    return simulate_reference(reference, start)

@@ -39,12 +39,36 @@ def straight_lane(lane_id: str, y: float, x0: float = -50.0, x1: float = 150.0, 
     )
 
 
+def oncoming_lane(lane_id: str, y: float, width: float = 3.5) -> Lane:
+    """A lane along -x at lateral position ``y`` (the off-route lane B of world W)."""
+    centerline = np.array([[150.0, y], [-50.0, y]], dtype=np.float64)
+    return Lane(
+        id=lane_id,
+        centerline=centerline,
+        left_boundary=centerline - [0.0, width / 2],
+        right_boundary=centerline + [0.0, width / 2],
+        width=width,
+        speed_limit=15.0,
+        predecessors=(),
+        successors=(),
+        roadblock_id=lane_id.rsplit(">", 1)[0],
+        is_intersection=False,
+        light_group=-1,
+        yields_to=(),
+        shape=LaneShape("straight", (150.0, y, -50.0, y)),
+    )
+
+
 def world_w_map(*, with_light: bool = False) -> RoadMap:
-    """NAVSIM's test world W (optionally with a signalised connector at x in [30, 40])."""
-    lanes = [straight_lane("a>b>0", 0.0), straight_lane("a>b>1", 3.5)]
+    """NAVSIM's test world W (optionally with a signalised connector at x in [30, 40]).
+
+    Lane A (``a>b>0``, on route) runs along +x; lane B (``b>a>0``, off route) is the oncoming
+    lane. One drivable polygon R covers both.
+    """
+    lanes = [straight_lane("a>b>0", 0.0), oncoming_lane("b>a>0", 3.5)]
     areas = [
         MapArea(
-            "a>b",
+            "R",
             AreaLayer.ROADBLOCK,
             np.array([[-50, -1.75], [150, -1.75], [150, 5.25], [-50, 5.25]], dtype=np.float64),
         )
@@ -64,7 +88,7 @@ def world_w_map(*, with_light: bool = False) -> RoadMap:
                 light_group=0,
             ),
             straight_lane("c>d>0", 0.0, x0=40.0, predecessors=("b>c>0",)),
-            straight_lane("a>b>1", 3.5),
+            oncoming_lane("b>a>0", 3.5),
         ]
         stop_lines = [StopLine("stop0", 0, "a>b>0", np.array([[30.0, 1.75], [30.0, -1.75]]), 80.0)]
     return RoadMap(lanes=tuple(lanes), areas=tuple(areas), stop_lines=tuple(stop_lines))

@@ -391,8 +391,9 @@ def _add_connectors(design: RoadDesign, k: int, arms, d: float, w: float, signal
 def roundabout(rng: np.random.Generator) -> RoadDesign:
     """A single-lane roundabout with four arms; entries yield to the ring (counter-clockwise)."""
     w = 4.0
-    radius = float(rng.uniform(18.0, 24.0))
-    fillet = 14.0
+    ring_width = 5.0  # single-lane rings are wider than their arms (room for the swept path)
+    radius = float(rng.uniform(20.0, 26.0))
+    fillet = 16.0
     offset = w / 2 + 0.75
     approach = 140.0
     design = _design("roundabout", info={"radius": radius, "approach": approach, "arms": (0, 1, 2, 3)})
@@ -450,13 +451,13 @@ def roundabout(rng: np.random.Generator) -> RoadDesign:
         design.add(
             f"r{k}x",
             f"r{k}e",
-            CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=w, line_types=(_C, _N)),
+            CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=ring_width, line_types=(_C, _N)),
             ring,
         )
         design.add(
             f"r{k}e",
             f"r{(k + 1) % 4}x",
-            CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=w, line_types=(_C, _N)),
+            CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=ring_width, line_types=(_C, _N)),
             dataclasses.replace(ring),
         )
     for k in range(4):

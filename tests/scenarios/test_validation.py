@@ -176,4 +176,4 @@ def test_content_hash_known_value():
     assert world_w_scenario().content_hash == KNOWN_HASH
 
 
-KNOWN_HASH = "e9e2adfdbc234bd1e06bcc21db2b7a88660d16c56bf5ae1916f6dcb20b412a11"
+KNOWN_HASH = "8fc424b29910e0b70d8e69d4d6b74a933c83c4c7aa70d4500a91fbc5eb533913"

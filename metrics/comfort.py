@@ -1,0 +1,167 @@
+"""Comfort: v2's HC (with logged history), v1's C, and v2's two-frame EC (NAVSIM_SCORING.md 3.8-3.9).
+
+Signals are Savitzky-Golay filtered exactly as NAVSIM does (scipy's ``savgol_filter`` in its
+default ``interp`` mode; even windows included), rounded to 8 decimals, and compared strictly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from metrics.registry import METRICS, MetricInput, MetricResult, none_found
+from scenarios.types import EGO, SIM_DT
+
+LON_ACCEL = (-4.05, 2.40)
+LAT_ACCEL = (-4.89, 4.89)
+JERK = (-8.37, 8.37)
+LON_JERK = (-4.13, 4.13)
+YAW_ACCEL = (-1.93, 1.93)
+YAW_RATE = (-0.95, 0.95)
+SIGNALS = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_accel", "yaw_rate")
+
+EC_ACCEL, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL = 0.7, 0.5, 0.1, 0.1
+EC_OVERLAP_SHIFT = 5  # steps between the two frames (0.5 s)
+
+
+@functools.lru_cache(maxsize=64)
+def _sg_operator(n: int, window: int, order: int, deriv: int) -> np.ndarray:
+    """Scipy's ``savgol_filter`` (interp mode) on length-n signals, as an (n, n) matrix.
+
+    The filter is linear, so filtering the identity gives its matrix; applying it is one
+    matrix product instead of a convolution plus edge polynomial fits per call.
+    """
+    return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv, delta=SIM_DT, axis=0)
+
+
+def sg(values: np.ndarray, window: int, order: int, deriv: int = 0) -> np.ndarray:
+    """Savitzky-Golay along the last axis with NAVSIM's window clamp and 8-decimal rounding."""
+    n = values.shape[-1]
+    window = min(window, n)
+    return np.round(values @ _sg_operator(n, window, order, deriv).T, 8)
+
+
+def unwrap_headings(headings: np.ndarray) -> np.ndarray:
+    """Phase-unwrap along the last axis (nuPlan's rounding rule)."""
+    adjust = np.zeros_like(headings)
+    adjust[..., 1:] = np.cumsum(np.round(np.diff(headings, axis=-1) / (2 * np.pi)), axis=-1)
+    return headings - 2 * np.pi * adjust
+
+
+def within(values: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+    """(P,) whether every sample lies strictly inside ``bounds``."""
+    return np.all((values > bounds[0]) & (values < bounds[1]), axis=-1)
+
+
+def hc_signals(states: np.ndarray) -> dict[str, np.ndarray]:
+    """The six v2 comfort signals of (P, N, 11) states.
+
+    Centre-point acceleration follows nuPlan's ``get_acceleration_shifted``, which puts both
+    extra terms on x: a_c = (ax + d w^2 + d alpha, ay) with d = 1.461 m.
+    """
+    d = EGO.rear_axle_to_center
+    ax, ay, yaw_rate, yaw_acc = states[..., 5], states[..., 6], states[..., 9], states[..., 10]
+    center_ax = ax + d * yaw_rate**2 + d * yaw_acc
+    heading = unwrap_headings(states[..., 2])
+    return {
+        "lon_accel": sg(center_ax, 8, 2),
+        "lat_accel": sg(ay, 8, 2),
+        "jerk": sg(sg(np.hypot(ax, ay), 8, 2), 15, 2, deriv=1),
+        "lon_jerk": sg(sg(center_ax, 8, 2), 15, 2, deriv=1),
+        "yaw_accel": sg(heading, 5, 3, deriv=2),
+        "yaw_rate": sg(heading, 5, 2, deriv=1),
+    }
+
+
+def c_signals(states: np.ndarray) -> dict[str, np.ndarray]:
+    """The six v1 comfort signals: rear-axle accelerations, window n for accelerations."""
+    n = states.shape[-2]
+    ax, ay = states[..., 5], states[..., 6]
+    heading = unwrap_headings(states[..., 2])
+    return {
+        "lon_accel": sg(ax, n, 2),
+        "lat_accel": sg(ay, n, 2),
+        "jerk": sg(sg(np.hypot(ax, ay), 8, 2), n, 2, deriv=1),
+        "lon_jerk": sg(sg(ax, 8, 2), n, 2, deriv=1),
+        "yaw_accel": sg(heading, 5, 3, deriv=2),
+        "yaw_rate": sg(heading, 5, 2, deriv=1),
+    }
+
+
+def comfortable(signals: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """((P,) all signals in bounds, (P, 6) per-signal pass flags)."""
+    bounds = dict(zip(SIGNALS, (LON_ACCEL, LAT_ACCEL, JERK, LON_JERK, YAW_ACCEL, YAW_RATE), strict=True))
+    flags = np.stack([within(signals[name], bounds[name]) for name in SIGNALS], axis=-1)
+    return flags.all(axis=-1), flags
+
+
+def _comfort_result(signals: dict[str, np.ndarray], offset: int) -> MetricResult:
+    ok, flags = comfortable(signals)
+    bounds = (LON_ACCEL, LAT_ACCEL, JERK, LON_JERK, YAW_ACCEL, YAW_RATE)
+    outside = np.stack(
+        [~((signals[n] > b[0]) & (signals[n] < b[1])) for n, b in zip(SIGNALS, bounds, strict=True)]
+    ).any(axis=0)
+    first = np.where(outside.any(axis=-1), np.argmax(outside, axis=-1) - offset, -1)
+    return MetricResult(ok.astype(np.float64), np.where(ok, -1, first), {"signal_ok": flags})
+
+
+@METRICS.register("hc", values="binary", description="history comfort (v2)")
+def history_comfort(inputs: MetricInput) -> MetricResult:
+    """HC: the six comfort signals over 14 logged history states plus the 41 simulated ones.
+
+    The 55 samples are treated as evenly spaced at 0.1 s, as NAVSIM does, although the real gap
+    between the last history sample (-0.2 s) and t = 0 is 0.2 s. Without history HC is 1.
+    """
+    history = inputs.world.history
+    p = inputs.num_proposals
+    if history is None:
+        return MetricResult(np.ones(p), none_found(p))
+    full = np.concatenate([np.broadcast_to(history, (p, *history.shape)), inputs.states], axis=1)
+    return _comfort_result(hc_signals(full), offset=history.shape[0])
+
+
+@METRICS.register("c", values="binary", description="comfort (v1)")
+def comfort_v1(inputs: MetricInput) -> MetricResult:
+    """C (v1): the six comfort signals over the 41 simulated states."""
+    return _comfort_result(c_signals(inputs.states), offset=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtendedComfort:
+    """EC of one pair of consecutive frames.
+
+    Attributes:
+        value: (P,) 1.0 if every RMS difference is within its threshold.
+        rms: (P, 4) RMS differences of acceleration, jerk, yaw rate, yaw acceleration.
+    """
+
+    value: np.ndarray
+    rms: np.ndarray
+
+
+def ec_features(states: np.ndarray) -> np.ndarray:
+    """(P, 4, N) EC features: |a| (SG8), its jerk (SG15 of SG8), yaw rate and yaw acceleration (SG5, order 2)."""
+    magnitude = sg(np.hypot(states[..., 5], states[..., 6]), 8, 2)
+    heading = unwrap_headings(states[..., 2])
+    return np.stack(
+        [magnitude, sg(magnitude, 15, 2, deriv=1), sg(heading, 5, 2, deriv=1), sg(heading, 5, 2, deriv=2)], axis=1
+    )
+
+
+def extended_comfort(current: np.ndarray, previous: np.ndarray, shift: int = EC_OVERLAP_SHIFT) -> ExtendedComfort:
+    """EC between the simulated states of one planner at t0 and t0 - 0.5 s.
+
+    Args:
+        current: (P, 41, 11) states simulated from t0.
+        previous: (P, 41, 11) states simulated from t0 - shift * 0.1 s.
+        shift: Steps between the two starts (5).
+    """
+    n = current.shape[1]
+    a = ec_features(current[:, : n - shift])
+    b = ec_features(previous[:, shift:n])
+    rms = np.sqrt(np.mean((a - b) ** 2, axis=-1))
+    limits = np.array([EC_ACCEL, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL])
+    return ExtendedComfort(np.where(np.all(rms <= limits, axis=-1), 1.0, 0.0), rms)

@@ -1,0 +1,323 @@
+"""What a scoring call needs about the world (NAVSIM's "metric cache").
+
+- :class:`MapLayers`: shapely polygons and STRtrees of a map and route, built once per scene;
+- :class:`AgentFrames`: background boxes at every scored frame (from a traffic policy);
+- :class:`ScoringWorld`: both, plus red-light states, the ego's logged start and history.
+
+NAVSIM holds 2 Hz logs and interpolates agents and lights to 10 Hz; our logs are 10 Hz, so
+frames are the logged steps themselves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import weakref
+
+import numpy as np
+import shapely
+
+from scenarios.geometry import box_corners
+from scenarios.roadmap import RoadMap
+from scenarios.scenario import Route, Scenario
+from scenarios.types import EGO, SIM_DT, AreaLayer, LightState
+
+FRAMES_V2 = 41  # t = 0 .. 4.0 s
+FRAMES_V1 = 50  # v1's TTC looks up to 0.9 s past the horizon
+HISTORY_STEPS_HC = 14  # -1.5 .. -0.2 s at 0.1 s (NAVSIM_SCORING.md 3.8)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MapLayers:
+    """Map geometry in the layers NAVSIM's scorer queries.
+
+    Attributes:
+        lanes: (L,) lane and lane-connector polygons.
+        lane_is_connector: (L,) bool, lane connectors (inside junctions).
+        lane_on_route: (L,) bool, lanes of the route's roadblocks.
+        drivable: (D,) roadblock, intersection and carpark polygons.
+        intersections: (I,) intersection polygons.
+        centerline: The route centreline.
+        signalled: (K,) on-route connector polygons controlled by a light.
+        signalled_groups: (K,) their light groups.
+    """
+
+    lanes: np.ndarray
+    lane_is_connector: np.ndarray
+    lane_on_route: np.ndarray
+    drivable: np.ndarray
+    intersections: np.ndarray
+    centerline: shapely.LineString
+    signalled: np.ndarray
+    signalled_groups: np.ndarray
+
+    @functools.cached_property
+    def lane_tree(self) -> shapely.STRtree:
+        """STRtree over :attr:`lanes`."""
+        return shapely.STRtree(self.lanes)
+
+    @functools.cached_property
+    def drivable_tree(self) -> shapely.STRtree:
+        """STRtree over :attr:`drivable`."""
+        return shapely.STRtree(self.drivable)
+
+    @functools.cached_property
+    def intersection_tree(self) -> shapely.STRtree:
+        """STRtree over :attr:`intersections`."""
+        return shapely.STRtree(self.intersections)
+
+
+_LAYER_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def map_layers(roadmap: RoadMap, route: Route) -> MapLayers:
+    """Build (or fetch the cached) :class:`MapLayers` of a map and route."""
+    per_map = _LAYER_CACHE.setdefault(roadmap, {})
+    key = (route.roadblock_ids, route.lane_ids, route.centerline.tobytes())
+    if key not in per_map:
+        per_map[key] = _build_layers(roadmap, route)
+    return per_map[key]
+
+
+def _build_layers(roadmap: RoadMap, route: Route) -> MapLayers:
+    lanes = roadmap.lanes
+    polygons = np.empty(len(lanes), dtype=object)
+    for i, lane in enumerate(lanes):
+        poly = shapely.Polygon(lane.polygon_coords)
+        polygons[i] = poly if poly.is_valid else shapely.make_valid(poly)
+    blocks = set(route.roadblock_ids)
+    on_route = np.array([lane.roadblock_id in blocks for lane in lanes], dtype=bool)
+    connector = np.array([lane.is_intersection for lane in lanes], dtype=bool)
+    drivable = [shapely.Polygon(a.polygon) for a in roadmap.areas]
+    intersections = [shapely.Polygon(a.polygon) for a in roadmap.areas if a.layer is AreaLayer.INTERSECTION]
+    route_lanes = set(route.lane_ids)
+    signalled = [
+        (i, lane.light_group)
+        for i, lane in enumerate(lanes)
+        if lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
+    ]
+    # NAVSIM's red-light polygons are every red on-route connector; keep those on the route's lane path first.
+    signalled.sort(key=lambda item: (lanes[item[0]].id not in route_lanes, item[0]))
+    return MapLayers(
+        lanes=polygons,
+        lane_is_connector=connector,
+        lane_on_route=on_route,
+        drivable=_object_array(drivable),
+        intersections=_object_array(intersections),
+        centerline=shapely.LineString(route.centerline),
+        signalled=_object_array([polygons[i] for i, _ in signalled]),
+        signalled_groups=np.array([g for _, g in signalled], dtype=np.int64),
+    )
+
+
+def _object_array(items: list) -> np.ndarray:
+    out = np.empty(len(items), dtype=object)
+    out[:] = items
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AgentFrames:
+    """Background boxes at every scored frame (frame 0 is the scoring start).
+
+    Attributes:
+        ids: (A,) int64 track ids.
+        agent_type: (A,) int8 :class:`~scenarios.types.AgentType` values.
+        length: (A,) box length in m.
+        width: (A,) box width in m.
+        x: (A, F) centre x in m.
+        y: (A, F) centre y in m.
+        heading: (A, F) heading in rad.
+        vx: (A, F) world velocity x in m/s.
+        vy: (A, F) world velocity y in m/s.
+        valid: (A, F) bool presence.
+    """
+
+    ids: np.ndarray
+    agent_type: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        """Number of frames."""
+        return int(self.valid.shape[1])
+
+    @property
+    def num_agents(self) -> int:
+        """Number of agents."""
+        return int(self.ids.shape[0])
+
+    def without(self, rows: np.ndarray) -> AgentFrames:
+        """The same frames with agents at ``rows`` removed from every frame."""
+        keep = np.ones(self.num_agents, dtype=bool)
+        keep[rows] = False
+        return AgentFrames(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """(A, F, 4, 2) box corners."""
+        return box_corners(self.x, self.y, self.heading, self.length[:, None], self.width[:, None])
+
+    @functools.cached_property
+    def polygons(self) -> np.ndarray:
+        """(A, F) shapely boxes (None where invalid)."""
+        return np.where(self.valid, shapely.polygons(self.corners), None)
+
+    @functools.cached_property
+    def first_seen(self) -> np.ndarray:
+        """(A,) first valid frame of each agent (-1 if never valid)."""
+        seen = self.valid.any(axis=1)
+        return np.where(seen, np.argmax(self.valid, axis=1), -1)
+
+    @functools.cached_property
+    def initial_speed(self) -> np.ndarray:
+        """(A,) speed at first appearance: NAVSIM judges a track by its first observation."""
+        rows = np.arange(self.num_agents)
+        first = np.maximum(self.first_seen, 0)
+        return np.hypot(self.vx[rows, first], self.vy[rows, first])
+
+
+def log_replay_frames(scenario: Scenario, start: int, num_frames: int) -> AgentFrames:
+    """Logged tracks from ``start`` (frames past the log's end are invalid)."""
+    t = scenario.tracks
+    stop = min(start + num_frames, scenario.num_steps)
+    pad = num_frames - (stop - start)
+
+    def window(a: np.ndarray) -> np.ndarray:
+        return np.pad(a[:, start:stop], ((0, 0), (0, pad)))
+
+    return AgentFrames(
+        ids=t.ids,
+        agent_type=t.agent_type,
+        length=t.length,
+        width=t.width,
+        x=window(t.x),
+        y=window(t.y),
+        heading=window(t.heading),
+        vx=window(t.vx),
+        vy=window(t.vy),
+        valid=window(t.valid),
+    )
+
+
+def remove_initial_overlaps(frames: AgentFrames, ego_state: np.ndarray) -> AgentFrames:
+    """Drop every track whose box overlaps the ego box at frame 0 (NAVSIM's log-replay policy)."""
+    ego = ego_polygon(ego_state[None])[0]
+    polys = frames.polygons[:, 0]
+    hit = np.array([p is not None and shapely.intersects(ego, p) for p in polys], dtype=bool)
+    return frames.without(np.flatnonzero(hit)) if hit.any() else frames
+
+
+def constant_velocity_frames(frames: AgentFrames, num_frames: int) -> AgentFrames:
+    """Agents valid at frame 0 moved at their frame-0 velocity (PDM-Closed's forecast)."""
+    keep = frames.valid[:, 0]
+    t = np.arange(num_frames) * SIM_DT
+    vx, vy = frames.vx[keep, :1], frames.vy[keep, :1]
+    return AgentFrames(
+        ids=frames.ids[keep],
+        agent_type=frames.agent_type[keep],
+        length=frames.length[keep],
+        width=frames.width[keep],
+        x=frames.x[keep, :1] + vx * t,
+        y=frames.y[keep, :1] + vy * t,
+        heading=np.repeat(frames.heading[keep, :1], num_frames, axis=1),
+        vx=np.repeat(vx, num_frames, axis=1),
+        vy=np.repeat(vy, num_frames, axis=1),
+        valid=np.ones((int(keep.sum()), num_frames), dtype=bool),
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ScoringWorld:
+    """Everything the scorer reads for one scoring start.
+
+    Attributes:
+        layers: Map layers of the scene.
+        frames: Background boxes, frame 0 at the start.
+        red: (F, K) bool, whether on-route signalled connector k is red at frame f.
+        start_state: (11,) logged ego state at the start (tracking starts from it).
+        history: (14, 11) ego states at -1.5 .. -0.2 s for HC, or None (no history: HC = 1).
+    """
+
+    layers: MapLayers
+    frames: AgentFrames
+    red: np.ndarray
+    start_state: np.ndarray
+    history: np.ndarray | None
+
+
+def red_lights(scenario: Scenario, layers: MapLayers, start: int, num_frames: int) -> np.ndarray:
+    """(F, K) red states of the on-route signalled connectors from ``start`` (held after the log)."""
+    steps = np.minimum(np.arange(start, start + num_frames), scenario.num_steps - 1)
+    out = np.zeros((num_frames, len(layers.signalled_groups)), dtype=bool)
+    for k, group in enumerate(layers.signalled_groups):
+        row = np.flatnonzero(scenario.lights.group_ids == group)
+        if row.size:
+            out[:, k] = scenario.lights.states[row[0], steps] == LightState.RED
+    return out
+
+
+def ego_history(scenario: Scenario, start: int) -> np.ndarray | None:
+    """Logged ego states at -1.5 .. -0.2 s before ``start`` with yaw rate and acceleration zeroed.
+
+    NAVSIM's past states come from ``EgoStatus``, which has no angular velocity or acceleration.
+    """
+    first = start - 15
+    if first < 0 or not scenario.ego.valid[first:start].all():
+        return None
+    history = scenario.ego.states[first : start - 1].copy()
+    history[:, [9, 10]] = 0.0
+    return history
+
+
+def scoring_world(
+    scenario: Scenario,
+    start: int | None = None,
+    *,
+    frames: AgentFrames | None = None,
+    num_frames: int = FRAMES_V1,
+    history: np.ndarray | str | None = "log",
+) -> ScoringWorld:
+    """The scoring world of ``scenario`` from ``start`` (default: its current index).
+
+    Args:
+        scenario: The scene.
+        start: Step at which the plan starts.
+        frames: Background frames from a traffic policy; default log replay with initial
+            overlaps removed.
+        num_frames: Frames to prepare (50 serves both v1 and v2).
+        history: ``"log"`` for the logged past, None for none, or an explicit (14, 11) array.
+    """
+    start = scenario.current_index if start is None else start
+    layers = map_layers(scenario.roadmap, scenario.route)
+    start_state = scenario.ego.states[start]
+    if frames is None:
+        frames = remove_initial_overlaps(log_replay_frames(scenario, start, num_frames), start_state)
+    past = ego_history(scenario, start) if isinstance(history, str) else history
+    return ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_frames), start_state, past)
+
+
+def ego_corners(states: np.ndarray) -> np.ndarray:
+    """(..., 4, 2) ego box corners (FL, RL, RR, FR) from rear-axle states (..., 11)."""
+    c = EGO.rear_axle_to_center
+    cx = states[..., 0] + c * np.cos(states[..., 2])
+    cy = states[..., 1] + c * np.sin(states[..., 2])
+    return box_corners(cx, cy, states[..., 2], EGO.length, EGO.width)
+
+
+def ego_polygon(states: np.ndarray) -> np.ndarray:
+    """(...) shapely ego boxes from rear-axle states (..., 11)."""
+    return shapely.polygons(ego_corners(states))
+
+
+def ego_centers(states: np.ndarray) -> np.ndarray:
+    """(..., 2) ego box centres from rear-axle states."""
+    c = EGO.rear_axle_to_center
+    return np.stack([states[..., 0] + c * np.cos(states[..., 2]), states[..., 1] + c * np.sin(states[..., 2])], axis=-1)
