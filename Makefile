@@ -32,6 +32,7 @@ demo: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
 	$(BIN)/python benchmarks/bench_metrics.py
+	$(BIN)/python benchmarks/bench_env.py
 
 lint: setup
 	$(BIN)/ruff check .

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from agents.constant_velocity import ConstantVelocityAgent
+from agents.human import HumanAgent
 from agents.pdm_closed import PdmClosedAgent
 from agents.registry import AGENTS
 
+AGENTS.register("constant_velocity", ConstantVelocityAgent)
+AGENTS.register("human", HumanAgent)
 AGENTS.register("pdm_closed", PdmClosedAgent)

@@ -37,17 +37,15 @@ class Privileged:
         step: The log step the world is at.
         ego_state: (11,) the ego's actual state in the world.
         frames: The background agents now (frame 0), with velocities.
-        stage_start: Whether this is the first plan of a stage (a synthetic start in pseudo mode).
-        expert_anchor: (11,) the expert's logged state at ``step`` (differs from ``ego_state`` when
-            the ego has left the log, e.g. a synthetic start or in closed loop).
+        expert_log: (num_steps, 11) the expert's logged drive (the parent's for a synthetic
+            stage-2 scene, whose own log ends at its start).
     """
 
     scenario: Scenario
     step: int
     ego_state: np.ndarray
     frames: AgentFrames
-    stage_start: bool = False
-    expert_anchor: np.ndarray | None = None
+    expert_log: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)

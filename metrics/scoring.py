@@ -45,7 +45,6 @@ from scenarios.scenario import Scenario
 from scenarios.types import PLAN_POSES, SceneKind
 
 MAX_PLAN_EXTENT = 300.0  # m from the ego in 4 s (75 m/s): beyond this a plan is nonsense
-MAX_POSE_STEP = 50.0  # m between consecutive poses (100 m/s)
 MAX_HEADING = 4.0 * np.pi
 
 TrafficPolicy = Callable[[Scenario, int, np.ndarray], AgentFrames]
@@ -78,9 +77,6 @@ def validate_plan(plan: object, name: str = "plan") -> np.ndarray:
         raise PlanError(
             f"{name}: a pose lies {extent:.0f} m from the ego; at most {MAX_PLAN_EXTENT:.0f} m is plausible in 4 s"
         )
-    steps = np.hypot(*np.diff(np.vstack([[0.0, 0.0], array[:, :2]]), axis=0).T)
-    if steps.max() > MAX_POSE_STEP:
-        raise PlanError(f"{name}: consecutive poses {steps.max():.0f} m apart (at most {MAX_POSE_STEP:.0f} m in 0.5 s)")
     if np.max(np.abs(array[:, 2])) > MAX_HEADING:
         raise PlanError(f"{name}: heading {np.max(np.abs(array[:, 2])):.1f} rad is out of range (|heading| <= 4 pi)")
     return array
@@ -416,7 +412,17 @@ def scene_closed_loop(stage1: StageScore, stage2: StageScore) -> float:
     return closed_loop_scene(stage1.epdms, stage2.epdms)
 
 
-def simulate_from(state: np.ndarray, plan: np.ndarray) -> np.ndarray:
-    """(41, 11) a plan tracked for 4 s from ``state`` (used for EC of closed-loop plans)."""
-    start = tracking_start_state(state)
-    return simulate_reference(interpolate_plan(plan[None], start[None]), start)[0]
+def simulate_from(
+    state: np.ndarray, plan: np.ndarray, *, logged_start: bool = False, steps: int | None = None
+) -> np.ndarray:
+    """(41, 11) a plan tracked for 4 s from ``state``.
+
+    Args:
+        state: (11,) the state the plan starts from.
+        plan: (8, 3) plan in that state's ego frame.
+        logged_start: Zero steering and yaw rates first, as NAVSIM does for logged states. In
+            closed loop the ego's true steering carries over from one plan to the next.
+        steps: Track only the first ``steps`` steps (what a replanning interval executes).
+    """
+    start = tracking_start_state(state) if logged_start else np.asarray(state, dtype=np.float64)
+    return simulate_reference(interpolate_plan(plan[None], start[None]), start, steps=steps)[0]

@@ -177,10 +177,10 @@ class FastNetwork(RoadNetwork):
     def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
         """Index of the lane minimising highway-env's ``distance_with_heading``."""
         tables = getattr(self, "_tables", None) or self._build_tables()
-        indexes, lanes = tables
+        indexes, lanes, groups = tables
         point = np.asarray(position, dtype=np.float64)[None]
         costs = np.empty(len(lanes))
-        for kind, members in _group_by_kind(lanes).items():
+        for kind, members in groups.items():
             longs, lats, heads = _coords_and_headings(kind, [lanes[m] for m in members], point[0])
             lengths = np.array([lanes[m].length for m in members])
             cost = np.abs(lats) + np.maximum(longs - lengths, 0) + np.maximum(-longs, 0)
@@ -196,7 +196,7 @@ class FastNetwork(RoadNetwork):
                 for _id, lane in enumerate(group):
                     indexes.append((_from, _to, _id))
                     lanes.append(lane)
-        self._tables = (indexes, lanes)
+        self._tables = (indexes, lanes, _group_by_kind(lanes))
         return self._tables
 
 
@@ -249,6 +249,24 @@ class FastRoad(Road):
     here each searched lane projects every object at once.
     """
 
+    def act(self) -> None:
+        """Every vehicle decides; positions do not move meanwhile, so they are gathered once."""
+        everyone = [v for v in self.vehicles + self.objects if not isinstance(v, Landmark)]
+        self._act_cache = (everyone, np.array([v.position for v in everyone], dtype=np.float64).reshape(-1, 2))
+        try:
+            super().act()
+        finally:
+            self._act_cache = None
+
+    def _candidates(self, vehicle) -> tuple[list, np.ndarray]:
+        cache = getattr(self, "_act_cache", None)
+        if cache is None:
+            everyone = [v for v in self.vehicles + self.objects if not isinstance(v, Landmark)]
+            cache = (everyone, np.array([v.position for v in everyone], dtype=np.float64).reshape(-1, 2))
+        everyone, points = cache
+        keep = np.array([v is not vehicle for v in everyone], dtype=bool)
+        return [v for v, k in zip(everyone, keep, strict=True) if k], points[keep]
+
     def neighbour_vehicles(self, vehicle, lane_index: LaneIndex = None):
         """Preceding and following objects of ``vehicle`` on ``lane_index`` (see ``Road``)."""
         lane_index = lane_index or vehicle.lane_index
@@ -256,10 +274,9 @@ class FastRoad(Road):
             return None, None
         lane = self.network.get_lane(lane_index)
         s = lane.local_coordinates(vehicle.position)[0]
-        others = [v for v in self.vehicles + self.objects if v is not vehicle and not isinstance(v, Landmark)]
+        others, points = self._candidates(vehicle)
         if not others:
             return None, None
-        points = np.array([v.position for v in others], dtype=np.float64)
         matched = np.zeros(len(others), dtype=bool)
         s_values = np.zeros(len(others))
         for search_lane, offset in self._search_lanes(lane, lane_index):
@@ -563,7 +580,7 @@ class TrafficVehicle(IDMVehicle):
         """IDM/MOBIL, then the tighter of stop-line, right-of-way and scripted constraints."""
         now = self.clock()
         forced = self._scripted(now, "lane")
-        if forced is not None:
+        if forced is not None and int(forced) < len(self.road.network.graph[self.lane_index[0]][self.lane_index[1]]):
             self.target_lane_index = (self.lane_index[0], self.lane_index[1], int(forced))
             self.enable_lane_change = False
         super().act()

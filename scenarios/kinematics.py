@@ -295,6 +295,7 @@ def simulate_reference(
     initial_state: np.ndarray,
     params: LqrParameters = DEFAULT_LQR,
     bicycle: BicycleParameters = DEFAULT_BICYCLE,
+    steps: int | None = None,
 ) -> np.ndarray:
     """Track reference poses with the LQR on the kinematic bicycle (NAVSIM's ``PDMSimulator``).
 
@@ -302,6 +303,8 @@ def simulate_reference(
         reference: (P, M + 1, 3) reference poses at 0.1 s, starting at the initial pose.
         initial_state: (11,) or (P, 11) initial state (NAVSIM zeroes steering, yaw rate and yaw
             acceleration of the logged start; pass it that way).
+        steps: Simulate only this many steps (the tracker is causal: the first ``steps`` states
+            equal those of a full run); the rest of the output stays 0.
 
     Returns:
         (P, M + 1, 11) simulated states; index 0 is the initial state.
@@ -312,7 +315,7 @@ def simulate_reference(
     states[:, 0] = np.broadcast_to(initial_state, (p, 11))
     speeds = fit_velocity_profile(reference, params, bicycle.dt)
     curvatures = fit_curvature_profile(reference, speeds, params, bicycle.dt)
-    for k in range(length - 1):
+    for k in range(length - 1 if steps is None else min(steps, length - 1)):
         accel, steering_rate = lqr_commands(states[:, k], reference, speeds, curvatures, k, params, bicycle)
         states[:, k + 1] = bicycle_step(states[:, k], accel, steering_rate, bicycle)
     return states

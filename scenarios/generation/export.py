@@ -14,6 +14,8 @@ from scenarios.roadmap import Crosswalk, Lane, MapArea, RoadMap, StopLine
 from scenarios.types import AreaLayer
 
 JOIN_TOLERANCE = 0.05  # m between a lane's end and its successor's start
+SHOULDER = 1.0  # m of paved road beyond the outer lane edges (part of the roadblock's drivable area)
+APRON = 0.5  # m of paved junction beyond its connector lanes
 
 
 def to_roadmap(design: RoadDesign) -> RoadMap:
@@ -103,7 +105,7 @@ def _lane(design: RoadDesign, index: LaneIndex, sample, links, yields) -> Lane:
 
 
 def _areas(lanes: tuple[Lane, ...]) -> tuple[MapArea, ...]:
-    """One polygon per roadblock, and the junction's connectors merged (small gaps closed).
+    """One polygon per roadblock (lanes plus shoulder), and the junction's connectors merged (plus apron).
 
     A junction with an island (a roundabout) is cut into hole-free pieces, since a stored area
     is a single ring.
@@ -113,11 +115,14 @@ def _areas(lanes: tuple[Lane, ...]) -> tuple[MapArea, ...]:
     for lane in lanes:
         poly = shapely.make_valid(shapely.Polygon(lane.polygon_coords))
         (junction if lane.is_intersection else blocks[lane.roadblock_id]).append(poly)
+    # Drivable area is the road surface, wider than the lanes: a shoulder on roads, an apron in
+    # junctions. Lane polygons (for NAVSIM's lane tests) stay exactly the lanes.
     areas = [
-        MapArea(block, AreaLayer.ROADBLOCK, _ring(_closed(polys, 0.05))) for block, polys in sorted(blocks.items())
+        MapArea(block, AreaLayer.ROADBLOCK, _ring(_closed(polys, 0.05).buffer(SHOULDER, join_style="mitre")))
+        for block, polys in sorted(blocks.items())
     ]
     if junction:
-        merged = _closed(junction, 1.0)
+        merged = _closed(junction, 1.0).buffer(APRON, join_style="mitre")
         for k, piece in enumerate(_without_holes(merged)):
             areas.append(MapArea(f"junction{k}", AreaLayer.INTERSECTION, _ring(piece)))
     return tuple(areas)

@@ -61,7 +61,11 @@ def test_pdm_closed_agent_drives_well_on_mini():
     for scene_id in suite.scene_ids[::4]:
         scene = suite.load(scene_id)
         truth = Privileged(
-            scene, scene.current_index, scene.current_ego_state, log_replay_frames(scene, scene.current_index, 50)
+            scene,
+            scene.current_index,
+            scene.current_ego_state,
+            log_replay_frames(scene, scene.current_index, 50),
+            scene.ego.states,
         )
         obs = Observation(
             None,

@@ -37,7 +37,6 @@ STRAIGHT = np.array([[5.0 * k, 0.0, 0.0] for k in range(1, 9)])
         ("forward", "numbers"),
         (np.array([[1e5 * k, 0.0, 0.0] for k in range(1, 9)]), "plausible"),
         (np.array([[0.0, 0.0, 100.0]] * 8), "heading"),
-        (np.array([[5.0 * k + (60.0 if k == 4 else 0.0), 0.0, 0.0] for k in range(1, 9)]), "apart"),
     ],
 )
 def test_bad_plans_raise_before_simulation(plan, needle):

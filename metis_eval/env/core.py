@@ -1,0 +1,419 @@
+"""The environment's stateless core: ``reset``, ``step``, ``observe`` and ``score``.
+
+``reset(scenario, config) -> state``, ``step(state, plan) -> (state, info)``,
+``observe(state) -> Observation`` and ``score(state) -> StageScore``.
+
+A :class:`SimState` holds the log (the scenario) and the simulated ego and agent trajectories
+side by side, with valid masks, as Waymax's ``SimulatorState``. Reactive traffic is a
+highway-env simulation; its handle lives in the state and moves forward with it, so a state can
+be stepped once: stepping an older state raises :class:`StaleStateError` instead of silently
+continuing from the wrong traffic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import numpy as np
+
+from agents.types import EgoStatus, Observation, Privileged
+from metis_eval.env.config import EnvConfig
+from metis_eval.env.errors import EpisodeFinishedError, StaleStateError
+from metis_eval.sensors.bev import BevRaster, agent_boxes
+from metis_eval.sensors.camera import AGENT_HEIGHT, AGENT_RGB, LIGHT_RGB, Box3D, FrontCamera
+from metrics.collisions import no_at_fault_collision
+from metrics.ego_area import compute_ego_area
+from metrics.map_metrics import drivable_area_compliance, traffic_light_compliance
+from metrics.registry import MetricInput
+from metrics.scoring import ScoringOptions, StageScore, score_frame, score_stage, simulate_from, validate_plan
+from metrics.world import FRAMES_V1, AgentFrames, ScoringWorld, ego_history, map_layers, red_lights
+from scenarios.commands import command_at
+from scenarios.geometry import to_local
+from scenarios.reactive import AgentSnapshot, ReactiveTraffic, logged_snapshot
+from scenarios.scenario import Scenario, instruction_for
+from scenarios.types import SIM_DT, STAGE_STEPS, AgentType, LightState, SceneKind
+
+HISTORY_OFFSETS = (-15, -10, -5, 0)  # steps: NAVSIM's four history frames at 2 Hz, the last one now
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PlanRecord:
+    """A plan the agent issued.
+
+    Attributes:
+        step: Log step it was issued at.
+        poses: (8, 3) the plan in the ego frame.
+        issued_from: (11,) the state it was issued from.
+        logged_start: Whether tracking starts NAVSIM-style (steering zeroed).
+        info: What the agent attached.
+    """
+
+    step: int
+    poses: np.ndarray
+    issued_from: np.ndarray
+    logged_start: bool
+    info: dict
+
+    @functools.cached_property
+    def states(self) -> np.ndarray:
+        """(41, 11) the plan tracked for 4 s from where it was issued (for EC and recordings)."""
+        return simulate_from(self.issued_from, self.poses, logged_start=self.logged_start)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SimState:
+    """The world during one stage.
+
+    Attributes:
+        scenario: The log (original or synthetic stage-2 scene).
+        config: Mode, traffic, sensors.
+        start: Log step the stage starts at.
+        step: Current log step.
+        ego: (41, 11) simulated ego states from ``start``; rows beyond ``step - start`` are 0.
+        ego_valid: (41,) bool.
+        agents: Agent states from ``start`` (rows follow ``scenario.tracks``), one snapshot per step.
+        plans: Plans issued so far.
+        history: (14, 11) ego states before the stage, for HC (None if unknown).
+        traffic: The reactive simulation (None for log replay); it must be at ``step``.
+        expert_log: The original scene's logged ego drive (privileged baselines follow it).
+        stage: 1 or 2.
+        done: Whether the stage has ended.
+    """
+
+    scenario: Scenario
+    config: EnvConfig
+    start: int
+    step: int
+    ego: np.ndarray
+    ego_valid: np.ndarray
+    agents: tuple[AgentSnapshot, ...]
+    plans: tuple[PlanRecord, ...] = ()
+    history: np.ndarray | None = None
+    traffic: ReactiveTraffic | None = None
+    stage: int = 1
+    expert_log: np.ndarray | None = None
+    done: bool = False
+
+    @property
+    def ego_state(self) -> np.ndarray:
+        """(11,) the ego now."""
+        return self.ego[self.step - self.start]
+
+    @property
+    def executed(self) -> np.ndarray:
+        """(n, 11) ego states driven so far (start .. now)."""
+        return self.ego[: self.step - self.start + 1]
+
+    @property
+    def time_s(self) -> float:
+        """Scene time now (0 at the scene's current index)."""
+        return (self.step - self.scenario.current_index) * SIM_DT
+
+
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    """What one step did.
+
+    Attributes:
+        reward: The configured reward of the plan.
+        subscores: The plan's sub-scores when scored one-shot from where it was issued.
+        events: Events on the driven ticks: ``collision`` (at fault), ``contact`` (any overlap),
+            ``offroad`` and ``red_light``.
+        terminated: A pseudo-mode plan was executed (its one decision), or a configured event
+            ended a closed-loop stage early.
+        truncated: A closed-loop stage reached its 4 s end.
+    """
+
+    reward: float
+    subscores: dict[str, float]
+    events: dict[str, Any]
+    terminated: bool
+    truncated: bool
+
+
+def reset(
+    scenario: Scenario,
+    config: EnvConfig = EnvConfig(),
+    *,
+    start: int | None = None,
+    stage: int = 1,
+    initial_ego: np.ndarray | None = None,
+    initial_agents: AgentSnapshot | None = None,
+    history: np.ndarray | str | None = "log",
+    expert_log: np.ndarray | None = None,
+) -> SimState:
+    """A new stage of ``scenario`` from log step ``start`` (default: the scene's current index).
+
+    Args:
+        initial_ego: (11,) ego state to start from (default: the log's at ``start``).
+        initial_agents: Agent states to start from (default: the log's); reactive traffic
+            continues from them.
+        history: ``"log"`` (the logged past), None, or (14, 11) states (e.g. the driven stage 1).
+        expert_log: The original scene's logged drive (default: this scenario's own log).
+    """
+    start = scenario.current_index if start is None else start
+    ego = np.zeros((STAGE_STEPS + 1, 11))
+    ego[0] = scenario.ego.states[start] if initial_ego is None else initial_ego
+    valid = np.zeros(STAGE_STEPS + 1, dtype=bool)
+    valid[0] = True
+    agents = initial_agents or logged_snapshot(scenario, start)
+    traffic = ReactiveTraffic(scenario, start, agents) if config.traffic == "reactive" else None
+    past = ego_history(scenario, start) if isinstance(history, str) else history
+    log = scenario.ego.states if expert_log is None else expert_log
+    return SimState(scenario, config, start, start, ego, valid, (agents,), (), past, traffic, stage, log)
+
+
+def _advance_agents(state: SimState, ego_now: np.ndarray) -> AgentSnapshot:
+    if state.traffic is None:
+        return logged_snapshot(state.scenario, state.step + 1)
+    if state.traffic.step_index != state.step:
+        raise StaleStateError(
+            f"this state is at step {state.step} but its reactive traffic has moved on to step "
+            f"{state.traffic.step_index}: a state can be stepped once"
+        )
+    return state.traffic.tick(ego_now)
+
+
+def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimState, StepInfo]:
+    """Execute a plan: track it for the replanning interval (closed loop) or 4 s (pseudo).
+
+    Raises:
+        PlanError: For a bad plan (before anything moves).
+        EpisodeFinishedError: If the stage has already ended.
+    """
+    if state.done:
+        raise EpisodeFinishedError("the stage has ended; reset before stepping again")
+    poses = validate_plan(plan)
+    pseudo = state.config.mode == "pseudo"
+    # NAVSIM zeroes steering of a logged start; in closed loop the true state carries on.
+    logged_start = pseudo or (state.step == state.start and not state.plans and state.stage == 1)
+    ticks = STAGE_STEPS if pseudo else min(state.config.replan_steps, state.start + STAGE_STEPS - state.step)
+    tracked = simulate_from(state.ego_state, poses, logged_start=logged_start, steps=ticks)
+    ego, valid, agents = state.ego.copy(), state.ego_valid.copy(), list(state.agents)
+    current = state
+    for k in range(1, ticks + 1):
+        snapshot = _advance_agents(current, ego[current.step - state.start])
+        row = current.step - state.start + 1
+        ego[row], valid[row] = tracked[k], True
+        agents.append(snapshot)
+        current = dataclasses.replace(current, step=current.step + 1)
+    record = PlanRecord(state.step, poses, state.ego_state.copy(), logged_start, dict(info or {}))
+    new = dataclasses.replace(current, ego=ego, ego_valid=valid, agents=tuple(agents), plans=(*state.plans, record))
+    events = detect_events(new, since=state.step) if state.config.events else {}
+    reward, subscores = plan_reward(state, new, poses)
+    finished = new.step >= new.start + STAGE_STEPS
+    # A pseudo-mode episode is one decision: executing it completes the task (terminated), while
+    # a closed-loop stage that runs to its end is cut by time (truncated).
+    truncated = finished and not pseudo
+    terminated = (finished and pseudo) or (not finished and any(events.get(name) for name in state.config.terminate_on))
+    new = dataclasses.replace(new, done=finished or terminated)
+    return new, StepInfo(reward, subscores, events, terminated, truncated)
+
+
+def agent_frames(state: SimState, num_frames: int = FRAMES_V1) -> AgentFrames:
+    """The agents of the stage so far as scorer frames (frames after now hold the last state)."""
+    t = state.scenario.tracks
+    snaps = list(state.agents) + [state.agents[-1]] * (num_frames - len(state.agents))
+    stack = {
+        name: np.stack([getattr(s, name) for s in snaps[:num_frames]], axis=1)
+        for name in ("x", "y", "heading", "vx", "vy", "valid")
+    }
+    return AgentFrames(ids=t.ids, agent_type=t.agent_type, length=t.length, width=t.width, **stack)
+
+
+def detect_events(state: SimState, since: int) -> dict[str, Any]:
+    """Collisions, contacts, leaving the road and red lights on the ticks after step ``since``."""
+    executed = state.executed[None]
+    frames = agent_frames(state)
+    layers = map_layers(state.scenario.roadmap, state.scenario.route)
+    world = ScoringWorld(
+        layers, frames, red_lights(state.scenario, layers, state.start, frames.num_frames), state.ego[0], None
+    )
+    inputs = MetricInput(executed, world, compute_ego_area(executed, layers), {})
+    first = since - state.start + 1
+    nc = no_at_fault_collision(inputs)
+    dac = drivable_area_compliance(inputs)
+    tlc = traffic_light_compliance(inputs)
+
+    def new_at(result) -> bool:
+        return bool(result.value[0] < 1.0 and result.first_step[0] >= first)
+
+    return {
+        "collision": new_at(nc),
+        "collision_track": int(nc.detail["track_id"][0]) if new_at(nc) else -1,
+        "offroad": new_at(dac),
+        "red_light": new_at(tlc),
+    }
+
+
+def plan_reward(before: SimState, after: SimState, poses: np.ndarray) -> tuple[float, dict[str, float]]:
+    """The configured reward of a plan and its one-shot sub-scores (from where it was issued).
+
+    ``epdms`` (default) scores the plan as NAVSIM would from the state it was issued in, against
+    the log (log traffic) or the agents then moving at constant velocity (reactive); ``progress``
+    is the metres gained along the route during the step; ``none`` skips scoring.
+    """
+    kind = before.config.reward
+    if kind == "none":
+        return 0.0, {}
+    if kind == "progress":
+        import shapely
+
+        line = map_layers(before.scenario.roadmap, before.scenario.route).centerline
+        start, end = shapely.points([before.ego_state[:2], after.ego_state[:2]])
+        return float(line.project(end) - line.project(start)), {}
+    frame = score_frame(
+        _anchored(before),
+        poses,
+        start=before.step,
+        options=ScoringOptions(human_filter="off", traffic=_cv_policy(before)),
+    )
+    return frame.epdms, frame.subscores
+
+
+def _anchored(state: SimState) -> Scenario:
+    """The scenario with the ego's actual state written at the current step (for one-shot scoring)."""
+    states = state.scenario.ego.states.copy()
+    valid = state.scenario.ego.valid.copy()
+    states[state.step] = state.ego_state
+    valid[state.step] = True
+    ego = dataclasses.replace(state.scenario.ego, states=states, valid=valid)
+    return dataclasses.replace(state.scenario, ego=ego)
+
+
+def _cv_policy(state: SimState):
+    if state.traffic is None:
+        return None
+
+    def policy(scenario, start, ego_states):
+        from metrics.world import constant_velocity_frames
+
+        return constant_velocity_frames(
+            agent_frames(dataclasses.replace(state, agents=(state.agents[-1],)), 1), FRAMES_V1
+        )
+
+    return policy
+
+
+def score(state: SimState, options: ScoringOptions = ScoringOptions()) -> StageScore:
+    """The stage's scores on what the ego drove (closed loop).
+
+    Raises:
+        ValueError: If the stage has not been driven to its end.
+    """
+    if state.step < state.start + STAGE_STEPS:
+        raise ValueError(f"stage not finished: at step {state.step - state.start} of {STAGE_STEPS}")
+    human = (
+        state.stage == 1 and state.scenario.kind is SceneKind.ORIGINAL and state.start == state.scenario.current_index
+    )
+    return score_stage(
+        state.scenario,
+        state.start,
+        state.ego,
+        agent_frames(state),
+        history=state.history,
+        plan_states=[p.states for p in state.plans],
+        human=human,
+        options=options,
+    )
+
+
+# ---- observations ----------------------------------------------------------------------
+
+
+class Sensors:
+    """Camera and BEV renderers for one scenario (their map textures are cached)."""
+
+    def __init__(self, scenario: Scenario, config: EnvConfig) -> None:
+        self.camera = FrontCamera(scenario.roadmap, config.camera) if config.camera is not None else None
+        self.bev = (
+            BevRaster(scenario.roadmap, scenario.route.centerline, config.bev) if config.bev is not None else None
+        )
+
+
+def observe(state: SimState, sensors: Sensors | None = None, *, privileged: bool = False) -> Observation:
+    """The observation at the current step."""
+    ego = state.ego_state
+    command = int(command_at(state.scenario.roadmap, state.scenario.route, ego[:2]))
+    snapshot = state.agents[-1]
+    camera = bev = None
+    if sensors is not None and sensors.camera is not None:
+        camera = sensors.camera.render(ego, world_boxes(state, snapshot))
+    if sensors is not None and sensors.bev is not None:
+        bev = sensors.bev.render(ego, _agent_corners(state, snapshot), _red_rings(state))
+    truth = None
+    if privileged:
+        frames = agent_frames(dataclasses.replace(state, agents=(snapshot,)), 1)
+        truth = Privileged(state.scenario, state.step, ego.copy(), frames, state.expert_log)
+    return Observation(
+        camera=camera,
+        bev=bev,
+        ego_status=EgoStatus(velocity=ego[[3, 4]].copy(), acceleration=ego[[5, 6]].copy(), command=command),
+        history=ego_pose_history(state),
+        instruction=instruction_for(command),
+        time_s=state.time_s,
+        scene_id=state.scenario.id,
+        privileged=truth,
+    )
+
+
+def ego_pose_history(state: SimState) -> np.ndarray:
+    """(4, 3) ego poses at -1.5, -1.0, -0.5 and 0 s in the current ego frame."""
+    poses = []
+    for offset in HISTORY_OFFSETS:
+        k = state.step + offset
+        if k >= state.start:
+            poses.append(state.ego[k - state.start, :3])
+        elif k >= 0 and state.scenario.ego.valid[k]:
+            poses.append(state.scenario.ego.states[k, :3])
+        else:
+            poses.append(state.ego[0, :3])
+    return to_local(np.array(poses), state.ego_state[:3])
+
+
+def _agent_corners(state: SimState, snapshot: AgentSnapshot) -> np.ndarray:
+    t = state.scenario.tracks
+    rows = np.flatnonzero(snapshot.valid)
+    return agent_boxes(snapshot.x[rows], snapshot.y[rows], snapshot.heading[rows], t.length[rows], t.width[rows])
+
+
+def _red_rings(state: SimState) -> list[np.ndarray]:
+    step = min(state.step, state.scenario.num_steps - 1)
+    rings = []
+    blocks = set(state.scenario.route.roadblock_ids)
+    for lane in state.scenario.roadmap.lanes:
+        signalled = lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
+        if signalled and state.scenario.lights.state_of(lane.light_group, step) == LightState.RED:
+            rings.append(lane.polygon_coords)
+    return rings
+
+
+def world_boxes(state: SimState, snapshot: AgentSnapshot) -> list[Box3D]:
+    """Agents and traffic lights as 3-D boxes for the camera."""
+    t = state.scenario.tracks
+    boxes = []
+    for row in np.flatnonzero(snapshot.valid):
+        kind = AgentType(int(t.agent_type[row]))
+        height = AGENT_HEIGHT[kind] if t.length[row] < 7.0 else 3.2
+        boxes.append(
+            Box3D(
+                float(snapshot.x[row]),
+                float(snapshot.y[row]),
+                float(snapshot.heading[row]),
+                float(t.length[row]),
+                float(t.width[row]),
+                height,
+                AGENT_RGB[kind],
+            )
+        )
+    step = min(state.step, state.scenario.num_steps - 1)
+    for line in state.scenario.roadmap.stop_lines:
+        right = line.points[1]
+        direction = line.points[1] - line.points[0]
+        outward = right + 0.6 * direction / max(np.linalg.norm(direction), 1e-6)
+        color = LIGHT_RGB[state.scenario.lights.state_of(line.light_group, step)]
+        boxes.append(Box3D(float(outward[0]), float(outward[1]), 0.0, 0.15, 0.15, 2.6, (60, 60, 60)))
+        boxes.append(Box3D(float(outward[0]), float(outward[1]), 0.0, 0.45, 0.45, 0.9, color, z0=2.6))
+    return boxes

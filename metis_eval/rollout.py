@@ -1,0 +1,495 @@
+"""Rollouts: run an agent on scenes in a mode and return typed per-stage and per-scene results.
+
+- ``pseudo`` (NAVSIM v2): the agent plans once at each two-stage frame (t0 and t0 - 0.5 s,
+  then every stage-2 variant and its previous frame); plans are tracked for 4 s and scored with
+  NAVSIM's two-stage aggregation.
+- ``closed-loop``: the agent replans every 0.5 s; stage 1 drives 4 s from the logged start,
+  stage 2 continues 4 s from where the ego really is, with reactive traffic; each stage is
+  scored on what was driven and the scene score is stage 1 x stage 2.
+
+Scenes run in lockstep batches so the agent sees one ``act_batch`` call per step. The loop only
+publishes events; recording, logging and progress are subscribers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import traceback
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from agents.base import Agent
+from agents.types import Observation, Trajectory
+from metis_eval.env import core
+from metis_eval.env.config import EnvConfig
+from metis_eval.sensors.bev import BevConfig
+from metis_eval.sensors.camera import CameraConfig
+from metrics.scoring import (
+    FrameScore,
+    PlanError,
+    ScoringOptions,
+    StageScore,
+    TwoStageScore,
+    score_two_stage,
+    two_stage_frames,
+)
+from metrics.traffic import reactive_policy
+from scenarios.scenario import Scenario
+from scenarios.types import STAGE_STEPS
+
+OUTCOMES = ("scored", "agent_error", "timeout", "data_error", "sim_error")
+HEADLINE = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutOptions:
+    """How scenes are driven and scored.
+
+    Attributes:
+        mode: ``pseudo`` or ``closed-loop``.
+        traffic: ``log`` or ``reactive`` (closed-loop stage 2 is always reactive).
+        human_filter: ``post_fix``, ``pre_fix`` or ``off``.
+        camera: Camera settings for agents that ask for images.
+        bev: BEV settings for agents that ask for a raster.
+        batch_size: Scenes stepped in lockstep (one ``act_batch`` per step).
+        step_scores: Score every closed-loop plan one-shot (the per-step sub-scores recordings
+            show); off, only the stages are scored.
+    """
+
+    mode: str = "closed-loop"
+    traffic: str = "log"
+    human_filter: str = "post_fix"
+    camera: CameraConfig = CameraConfig()
+    bev: BevConfig = BevConfig()
+    batch_size: int = 1
+    step_scores: bool = True
+
+    def __post_init__(self) -> None:
+        EnvConfig(mode=self.mode, traffic=self.traffic)  # validates both
+        if self.batch_size < 1:
+            raise ValueError(f"RolloutOptions.batch_size: expected >= 1, found {self.batch_size}")
+
+    @property
+    def scoring(self) -> ScoringOptions:
+        """Scoring options for the metrics package."""
+        return ScoringOptions(
+            human_filter=self.human_filter, traffic=reactive_policy if self.traffic == "reactive" else None
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class StageResult:
+    """One stage of a scene.
+
+    Attributes:
+        stage: 1 or 2.
+        epdms: Stage EPDMS.
+        pdms: Stage PDMS.
+        subscores: Stage sub-scores (after the filter).
+    """
+
+    stage: int
+    epdms: float
+    pdms: float
+    subscores: dict[str, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneResult:
+    """A scene's typed outcome and scores. Anything but ``scored`` counts as 0 everywhere.
+
+    Attributes:
+        scene_id: Scene id.
+        scenario_type: Its type tag.
+        mode: ``pseudo`` or ``closed-loop``.
+        traffic: ``log`` or ``reactive``.
+        outcome: One of ``OUTCOMES``.
+        error: What went wrong (empty when scored).
+        epdms: Scene EPDMS (two-stage combined, or stage 1 x stage 2).
+        pdms: Scene PDMS (v1, stage 1 at t0 in pseudo mode; stage-1 PDMS in closed loop).
+        subscores: Headline sub-scores (stage 1).
+        stages: Per-stage results.
+        wall_s: Seconds spent on the scene.
+        detail: The full scoring object (``TwoStageScore`` or the two ``StageScore``).
+    """
+
+    scene_id: str
+    scenario_type: str
+    mode: str
+    traffic: str
+    outcome: str
+    error: str
+    epdms: float
+    pdms: float
+    subscores: dict[str, float]
+    stages: tuple[StageResult, ...]
+    wall_s: float
+    detail: Any = None
+
+    @property
+    def scored(self) -> bool:
+        """Whether the scene has real scores."""
+        return self.outcome == "scored"
+
+
+def failed(
+    scenario: Scenario | None, scene_id: str, options: RolloutOptions, outcome: str, error: str, wall_s: float = 0.0
+) -> SceneResult:
+    """A scene that did not score: every number is 0 and the error is kept."""
+    if outcome not in OUTCOMES[1:]:
+        raise ValueError(f"failed outcome must be one of {OUTCOMES[1:]}, got {outcome!r}")
+    kind = scenario.scenario_type.value if scenario is not None else "unknown"
+    zeros = dict.fromkeys(HEADLINE, 0.0)
+    return SceneResult(scene_id, kind, options.mode, options.traffic, outcome, error, 0.0, 0.0, zeros, (), wall_s)
+
+
+class RolloutSubscriber(Protocol):
+    """Receives the rollout's events (a recorder, a logger, a progress bar)."""
+
+    def on_scene_start(self, scenario: Scenario, options: RolloutOptions, agent: Agent) -> None:
+        """A scene begins."""
+
+    def on_step(self, event: StepEvent) -> None:
+        """The agent planned and the world moved (closed loop) or a frame was scored (pseudo)."""
+
+    def on_scene_end(self, result: SceneResult) -> None:
+        """A scene ended with its result."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StepEvent:
+    """One planning step.
+
+    Attributes:
+        scene_id: The original scene.
+        stage: 1 or 2.
+        key: Frame key in pseudo mode (``orig``, ``s2/0``, ...), the step index in closed loop.
+        observation: What the agent saw.
+        plan: What it returned.
+        state: The world after the step (closed loop) or at the frame (pseudo).
+        info: The step's reward, sub-scores and events (closed loop).
+        frame: The frame's score (pseudo).
+    """
+
+    scene_id: str
+    stage: int
+    key: str
+    observation: Observation
+    plan: Trajectory
+    state: core.SimState
+    info: core.StepInfo | None = None
+    frame: FrameScore | None = None
+
+
+class AgentError(Exception):
+    """The agent raised or returned an unusable plan."""
+
+
+def _sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: str) -> EnvConfig:
+    return EnvConfig(
+        mode=mode,
+        traffic=traffic,
+        camera=options.camera if "camera" in agent.sensors else None,
+        bev=options.bev if "bev" in agent.sensors else None,
+        reward="epdms" if mode == "closed-loop" and options.step_scores else "none",
+    )
+
+
+def _act(agent: Agent, observations: list[Observation]) -> list[Trajectory | AgentError]:
+    """Plans for a batch; if the batch call fails, each observation is retried alone."""
+    try:
+        plans = agent.act_batch(observations)
+        if len(plans) != len(observations):
+            raise AgentError(f"act_batch returned {len(plans)} plans for {len(observations)} observations")
+        return list(plans)
+    except Exception:
+        out: list[Trajectory | AgentError] = []
+        for observation in observations:
+            try:
+                out.append(agent.act(observation))
+            except Exception as err:
+                out.append(AgentError(f"{type(err).__name__}: {err}"))
+        return out
+
+
+def _poses(plan: Trajectory | AgentError | object) -> np.ndarray:
+    if isinstance(plan, AgentError):
+        raise plan
+    poses = getattr(plan, "poses", None)
+    if poses is None:
+        raise AgentError(f"the agent returned a {type(plan).__name__}, expected a Trajectory")
+    return np.asarray(poses)
+
+
+# ---- pseudo mode -----------------------------------------------------------------------
+
+
+def _pseudo_batch(agent: Agent, scenarios: list[Scenario], options: RolloutOptions, subscribers) -> list[SceneResult]:
+    config = _sensors_config(agent, options, "pseudo", options.traffic)
+    results = []
+    for scenario in scenarios:
+        start = time.perf_counter()
+        for sub in subscribers:
+            sub.on_scene_start(scenario, options, agent)
+        try:
+            result = _pseudo_scene(agent, scenario, options, config, subscribers, start)
+        except AgentError as err:
+            result = failed(scenario, scenario.id, options, "agent_error", str(err), time.perf_counter() - start)
+        except Exception as err:
+            result = failed(scenario, scenario.id, options, "sim_error", _describe(err), time.perf_counter() - start)
+        for sub in subscribers:
+            sub.on_scene_end(result)
+        results.append(result)
+    return results
+
+
+def _pseudo_scene(agent, scenario, options, config, subscribers, start) -> SceneResult:
+    frames = two_stage_frames(scenario)
+    sensors = core.Sensors(scenario, config)
+    states = [core.reset(f.scenario, config, expert_log=scenario.ego.states) for f in frames]
+    privileged = "privileged" in agent.sensors
+    plans: dict[str, np.ndarray] = {}
+    observations = [core.observe(s, sensors, privileged=privileged) for s in states]
+    raw: list[Trajectory | AgentError] = []
+    for i in range(0, len(observations), options.batch_size):
+        raw += _act(agent, observations[i : i + options.batch_size])
+    trajectories = {}
+    for frame, plan in zip(frames, raw, strict=True):
+        plans[frame.key] = _valid_poses(plan, frame.key)
+        trajectories[frame.key] = plan
+    scored = score_two_stage(scenario, plans, options.scoring)
+    for frame, state, obs in zip(frames, states, observations, strict=True):
+        event = StepEvent(
+            scenario.id,
+            2 if frame.key.startswith("s2") else 1,
+            frame.key,
+            obs,
+            trajectories[frame.key],
+            state,
+            frame=scored.frames[frame.key],
+        )
+        for sub in subscribers:
+            sub.on_step(event)
+    return _pseudo_result(scenario, options, scored, time.perf_counter() - start)
+
+
+def _valid_poses(plan, key: str) -> np.ndarray:
+    from metrics.scoring import validate_plan
+
+    try:
+        return validate_plan(_poses(plan), f"plan[{key}]")
+    except PlanError as err:
+        raise AgentError(f"invalid plan: {err}") from None
+
+
+def _pseudo_result(scenario: Scenario, options: RolloutOptions, scored: TwoStageScore, wall_s: float) -> SceneResult:
+    k = len(scored.epdms.weights_now)
+    stage_two_pdms = 0.5 * sum(
+        w * scored.frames[f"s2/{j}"].pdms for j, w in enumerate(scored.epdms.weights_now)
+    ) + 0.5 * sum(w * scored.frames[f"s2/{j}/prev"].pdms for j, w in enumerate(scored.epdms.weights_prev))
+    stages = (
+        StageResult(1, scored.epdms.stage_one, scored.pdms, scored.stage_one),
+        StageResult(2, scored.epdms.stage_two, float(stage_two_pdms) if k else 0.0, scored.stage_two),
+    )
+    return SceneResult(
+        scene_id=scenario.id,
+        scenario_type=scenario.scenario_type.value,
+        mode="pseudo",
+        traffic=options.traffic,
+        outcome="scored",
+        error="",
+        epdms=scored.epdms.combined,
+        pdms=scored.pdms,
+        subscores={k: float(v) for k, v in scored.stage_one.items()},
+        stages=stages,
+        wall_s=wall_s,
+        detail=scored,
+    )
+
+
+# ---- closed loop -----------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Live:
+    scenario: Scenario
+    state: core.SimState
+    sensors: core.Sensors
+    started: float
+    stage_scores: list[StageScore] = dataclasses.field(default_factory=list)
+    error: SceneResult | None = None
+
+
+def _closed_loop_batch(
+    agent: Agent, scenarios: list[Scenario], options: RolloutOptions, subscribers
+) -> list[SceneResult]:
+    config = _sensors_config(agent, options, "closed-loop", options.traffic)
+    live = []
+    for scenario in scenarios:
+        for sub in subscribers:
+            sub.on_scene_start(scenario, options, agent)
+        started = time.perf_counter()
+        try:
+            live.append(_Live(scenario, core.reset(scenario, config), core.Sensors(scenario, config), started))
+        except Exception as err:
+            entry = _Live(scenario, None, None, started)  # type: ignore[arg-type]
+            entry.error = failed(scenario, scenario.id, options, "sim_error", _describe(err))
+            live.append(entry)
+    privileged = "privileged" in agent.sensors
+    for _ in range(2 * STAGE_STEPS // config.replan_steps + 2):
+        active = [s for s in live if s.error is None and len(s.stage_scores) < 2]
+        if not active:
+            break
+        observations = []
+        for s in active:
+            observations.append(core.observe(s.state, s.sensors, privileged=privileged))
+        plans = _act(agent, observations)
+        for s, obs, plan in zip(active, observations, plans, strict=True):
+            _advance(s, obs, plan, agent, options, config, subscribers)
+    return [_finish(s, options, subscribers) for s in live]
+
+
+def _advance(s: _Live, obs: Observation, plan, agent, options: RolloutOptions, config: EnvConfig, subscribers) -> None:
+    try:
+        poses = _valid_poses(plan, f"{s.scenario.id}@{s.state.step}")
+        info = dict(getattr(plan, "info", {}) or {})
+        state, step_info = core.step(s.state, poses, info)
+    except AgentError as err:
+        s.error = failed(s.scenario, s.scenario.id, options, "agent_error", str(err), time.perf_counter() - s.started)
+        return
+    except Exception as err:
+        s.error = failed(
+            s.scenario, s.scenario.id, options, "sim_error", _describe(err), time.perf_counter() - s.started
+        )
+        return
+    event = StepEvent(s.scenario.id, state.stage, str(state.step - state.start), obs, plan, state, step_info)
+    for sub in subscribers:
+        sub.on_step(event)
+    s.state = state
+    if state.done:
+        _end_stage(s, options, config)
+
+
+def _end_stage(s: _Live, options: RolloutOptions, config: EnvConfig) -> None:
+    try:
+        s.stage_scores.append(
+            core.score(s.state, options.scoring)
+            if s.state.step >= s.state.start + STAGE_STEPS
+            else _terminated(s.state, options)
+        )
+        if len(s.stage_scores) == 1:
+            s.state = _stage_two(s.state, config)
+    except Exception as err:
+        s.error = failed(
+            s.scenario, s.scenario.id, options, "sim_error", _describe(err), time.perf_counter() - s.started
+        )
+
+
+def _terminated(state: core.SimState, options: RolloutOptions) -> StageScore:
+    """A stage ended early by a termination event: score what was driven, padded by standing still."""
+    from metrics.scoring import score_stage
+
+    driven = state.executed
+    pad = np.repeat(driven[-1:], STAGE_STEPS + 1 - len(driven), axis=0)
+    pad[:, 3:7] = 0.0
+    executed = np.concatenate([driven, pad])
+    return score_stage(
+        state.scenario,
+        state.start,
+        executed,
+        core.agent_frames(state),
+        history=state.history,
+        plan_states=[p.states for p in state.plans],
+        human=False,
+        options=options.scoring,
+    )
+
+
+def _stage_two(state: core.SimState, config: EnvConfig) -> core.SimState:
+    """Stage 2 continues from where the ego is, with reactive traffic (continuing stage 1's if reactive)."""
+    driven = state.executed
+    history = driven[-16:-2] if len(driven) >= 16 else None
+    stage_config = dataclasses.replace(config, traffic="reactive")
+    new = core.reset(
+        state.scenario,
+        stage_config,
+        start=state.step,
+        stage=2,
+        initial_ego=state.ego_state,
+        initial_agents=state.agents[-1],
+        history=history,
+        expert_log=state.expert_log,
+    )
+    if state.traffic is not None:
+        new = dataclasses.replace(new, traffic=state.traffic)
+    return new
+
+
+def _finish(s: _Live, options: RolloutOptions, subscribers) -> SceneResult:
+    if s.error is None and len(s.stage_scores) < 2:
+        s.error = failed(
+            s.scenario, s.scenario.id, options, "sim_error", "the rollout stopped before both stages ended"
+        )
+    result = s.error or _closed_loop_result(s, options)
+    for sub in subscribers:
+        sub.on_scene_end(result)
+    return result
+
+
+def _closed_loop_result(s: _Live, options: RolloutOptions) -> SceneResult:
+    one, two = s.stage_scores
+    stages = (StageResult(1, one.epdms, one.pdms, one.subscores), StageResult(2, two.epdms, two.pdms, two.subscores))
+    return SceneResult(
+        scene_id=s.scenario.id,
+        scenario_type=s.scenario.scenario_type.value,
+        mode="closed-loop",
+        traffic=options.traffic,
+        outcome="scored",
+        error="",
+        epdms=one.epdms * two.epdms,
+        pdms=one.pdms,
+        subscores={k: float(v) for k, v in one.subscores.items()},
+        stages=stages,
+        wall_s=time.perf_counter() - s.started,
+        detail=(one, two),
+    )
+
+
+def _describe(err: BaseException) -> str:
+    where = traceback.extract_tb(err.__traceback__)[-1] if err.__traceback__ else None
+    place = f" at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}" if where else ""
+    return f"{type(err).__name__}: {err}{place}"
+
+
+# ---- entry points ----------------------------------------------------------------------
+
+
+def run_scenes(
+    agent: Agent,
+    scenarios: Sequence[Scenario],
+    options: RolloutOptions = RolloutOptions(),
+    subscribers: Sequence[RolloutSubscriber] = (),
+) -> list[SceneResult]:
+    """Run ``agent`` on every scene, ``options.batch_size`` scenes in lockstep."""
+    results: list[SceneResult] = []
+    batch = options.batch_size if options.mode == "closed-loop" else 1
+    for i in range(0, len(scenarios), batch):
+        group = list(scenarios[i : i + batch])
+        for scenario in group:
+            agent.reset({"scene_id": scenario.id, "mode": options.mode, "traffic": options.traffic})
+        runner = _closed_loop_batch if options.mode == "closed-loop" else _pseudo_batch
+        results += runner(agent, group, options, list(subscribers))
+    return results
+
+
+def rollout(
+    agent: Agent,
+    scenario: Scenario,
+    options: RolloutOptions = RolloutOptions(),
+    subscribers: Sequence[RolloutSubscriber] = (),
+) -> SceneResult:
+    """Run ``agent`` on one scene."""
+    return run_scenes(agent, [scenario], options, subscribers)[0]
