@@ -5,6 +5,7 @@ Examples::
     metis-eval scenarios list --suite mini --format json
     metis-eval scenarios show mini-00003-cut_in --png cut_in.png
     metis-eval scenarios generate --suite navtest --num 50 --workers 2
+    metis-eval train --preset tiny --suite navtrain --steps 3000 --out out/metis
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import os
 import typer
 
 from metis_eval import __version__
-from metis_eval.cli import scenarios_cmd
+from metis_eval.cli import scenarios_cmd, train_cmd
 
 app = typer.Typer(
     name="metis-eval",
@@ -24,6 +25,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(scenarios_cmd.app, name="scenarios")
+app.command("train")(train_cmd.train)
 
 
 @app.command()

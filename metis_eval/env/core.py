@@ -284,7 +284,9 @@ def _anchored(state: SimState) -> Scenario:
 
 
 def _cv_policy(state: SimState):
-    if state.traffic is None:
+    # The config, not the live traffic handle, decides: a recording re-scored without the
+    # simulation must pick the same policy.
+    if state.config.traffic != "reactive":
         return None
 
     def policy(scenario, start, ego_states):
@@ -392,7 +394,12 @@ def _red_rings(state: SimState) -> list[np.ndarray]:
 
 def world_boxes(state: SimState, snapshot: AgentSnapshot) -> list[Box3D]:
     """Agents and traffic lights as 3-D boxes for the camera."""
-    t = state.scenario.tracks
+    return scene_boxes(state.scenario, state.step, snapshot)
+
+
+def scene_boxes(scenario: Scenario, step: int, snapshot: AgentSnapshot) -> list[Box3D]:
+    """Agents at ``snapshot`` and the traffic lights of log step ``step`` as 3-D boxes."""
+    t = scenario.tracks
     boxes = []
     for row in np.flatnonzero(snapshot.valid):
         kind = AgentType(int(t.agent_type[row]))
@@ -408,12 +415,12 @@ def world_boxes(state: SimState, snapshot: AgentSnapshot) -> list[Box3D]:
                 AGENT_RGB[kind],
             )
         )
-    step = min(state.step, state.scenario.num_steps - 1)
-    for line in state.scenario.roadmap.stop_lines:
+    step = min(step, scenario.num_steps - 1)
+    for line in scenario.roadmap.stop_lines:
         right = line.points[1]
         direction = line.points[1] - line.points[0]
         outward = right + 0.6 * direction / max(np.linalg.norm(direction), 1e-6)
-        color = LIGHT_RGB[state.scenario.lights.state_of(line.light_group, step)]
+        color = LIGHT_RGB[scenario.lights.state_of(line.light_group, step)]
         boxes.append(Box3D(float(outward[0]), float(outward[1]), 0.0, 0.15, 0.15, 2.6, (60, 60, 60)))
         boxes.append(Box3D(float(outward[0]), float(outward[1]), 0.0, 0.45, 0.45, 0.9, color, z0=2.6))
     return boxes

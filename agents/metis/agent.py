@@ -1,0 +1,163 @@
+"""The ``metis`` agent: a checkpoint, action-only inference, plans for many scenes in one forward."""
+
+from __future__ import annotations
+
+import os
+import zlib
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from agents.base import BaseAgent
+from agents.human import HumanAgent
+from agents.metis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from agents.metis.sampling import ORACLE_SELECTIONS, SELECTIONS, medoid, oracle_ade
+from agents.types import Observation, Trajectory
+
+
+class MetisAgent(BaseAgent):
+    """Drives with a Metis checkpoint.
+
+    Args:
+        checkpoint: Checkpoint directory (default: the shipped tiny checkpoint).
+        steps: Euler denoising steps K (the paper's 10; 2 is its fast setting).
+        num_samples: Plans sampled per observation (best-of-N when above 1).
+        selection: Best-of-N rule, one of ``SELECTIONS``. ``oracle_ade`` reads the logged expert
+            (so the agent asks for the privileged sensor) and its name and every plan say "oracle".
+        with_video: Denoise future frames with the actions (slower; needed for ``joint`` models).
+        cache: Reuse the current frame's keys and values across denoising steps.
+        seed: Noise seed. An observation's noise depends only on (seed, scene): independent of
+            batching, and the same at every replanning step of a scene, so consecutive plans differ
+            only because the observation did (the flow ODE is deterministic given its noise), which
+            keeps extended comfort (EC) from scoring sampling jitter.
+        threads: torch CPU threads (default: leave torch's setting).
+        t5_path: Local T5 directory for checkpoints with a T5 text encoder.
+        show_future: With ``with_video``, decode the chosen sample's predicted future frames
+            and attach them to the plan (``info["predicted_frames"]``, (T, H, W, 3) uint8) so
+            recordings show what the model expected to see.
+        micro_batch: Run the model on groups of exactly this many observations, padding the last
+            group. float32 matrix products round differently for different row counts (measured:
+            up to 7e-6 m between a plan computed alone and in a batch of 3), so a fixed shape is
+            what makes a plan independent of how many scenes share its call. 0: exact-size
+            batches (faster for batch 1, but plans then depend on the batch size).
+    """
+
+    name = "metis"
+    sensors = frozenset({"camera"})
+
+    def __init__(
+        self,
+        checkpoint: str | os.PathLike | None = None,
+        steps: int = 10,
+        num_samples: int = 1,
+        selection: str = "medoid",
+        with_video: bool = False,
+        cache: bool = True,
+        seed: int = 0,
+        threads: int | None = None,
+        t5_path: str | os.PathLike | None = None,
+        show_future: bool = False,
+        micro_batch: int = 8,
+    ) -> None:
+        if int(steps) < 1 or int(num_samples) < 1:
+            raise ValueError(f"metis: steps and num_samples must be at least 1, found {steps} and {num_samples}")
+        if selection not in SELECTIONS:
+            raise ValueError(f"metis: selection: expected one of {SELECTIONS}, found {selection!r}")
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.checkpoint = str(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+        self.policy = load_checkpoint(self.checkpoint, t5_path=t5_path)
+        if self.policy.config.mask == "joint" and not with_video:
+            raise ValueError(
+                f"{self.checkpoint}: a 'joint'-mask model needs with_video=True (its actions attend video)"
+            )
+        self.steps, self.num_samples, self.selection = int(steps), int(num_samples), selection
+        self.with_video, self.cache, self.seed = bool(with_video), bool(cache), int(seed)
+        if show_future and not with_video:
+            raise ValueError("metis: show_future needs with_video=True (action-only inference predicts no frames)")
+        self.show_future = bool(show_future)
+        if int(micro_batch) < 0:
+            raise ValueError(f"metis: micro_batch must be >= 0, found {micro_batch}")
+        self.micro_batch = int(micro_batch)
+        self.oracle = selection in ORACLE_SELECTIONS and self.num_samples > 1
+        if self.oracle:
+            self.name = f"metis[oracle best-of-{self.num_samples}]"
+            self.sensors = frozenset({"camera", "privileged"})
+        self._expert = HumanAgent()
+
+    def act(self, observation: Observation) -> Trajectory:
+        """One plan."""
+        return self.act_batch([observation])[0]
+
+    def _noise(self, observation: Observation) -> tuple[torch.Tensor, torch.Tensor | None]:
+        key = f"{self.seed}|{observation.scene_id}"
+        generator = torch.Generator().manual_seed(zlib.crc32(key.encode()))
+        noise = torch.randn(self.num_samples, 8, 3, generator=generator, dtype=torch.float64)
+        video = None
+        if self.with_video:
+            video = torch.randn(
+                self.policy.video_noise_shape(self.num_samples), generator=generator, dtype=torch.float64
+            )
+        return noise, video
+
+    def act_batch(self, observations: Sequence[Observation]) -> list[Trajectory]:
+        """Plans for many observations with one model call per denoising step (per micro-batch)."""
+        for obs in observations:
+            if obs.camera is None:
+                raise ValueError(f"{obs.scene_id}: metis needs the front camera; the observation has none")
+        size = self.micro_batch or len(observations)
+        plans: list[Trajectory] = []
+        for start in range(0, len(observations), size):
+            group = list(observations[start : start + size])
+            padded = group + [group[-1]] * (size - len(group))
+            plans += self._plan_group(padded)[: len(group)]
+        return plans
+
+    def _plan_group(self, observations: list[Observation]) -> list[Trajectory]:
+        policy = self.policy
+        current = policy.encode_current(np.stack([o.camera for o in observations]))
+        ctx = policy.context(
+            np.stack([o.ego_status.velocity for o in observations]),
+            np.stack([o.ego_status.acceleration for o in observations]),
+            np.array([o.ego_status.command for o in observations]),
+            [o.instruction for o in observations],
+        )
+        noises = [self._noise(o) for o in observations]
+        noise = torch.stack([n for n, _ in noises])
+        video = torch.cat([v for _, v in noises]).to(policy.dtype) if self.with_video else None
+        out = policy.plan(
+            current, ctx, noise, self.steps, cache=self.cache, with_video=self.with_video, video_noise=video
+        )
+        plans = [self._choose(obs, out.poses[i]) for i, obs in enumerate(observations)]
+        if self.show_future:
+            plans = [self._with_future(p, current, out.future, i) for i, p in enumerate(plans)]
+        return plans
+
+    @property
+    def checkpoint_sha256(self) -> str:
+        """The weights' sha256 (recorded with every rollout)."""
+        return self.policy.sha256
+
+    def _with_future(self, plan: Trajectory, current: torch.Tensor, future: torch.Tensor, i: int) -> Trajectory:
+        row = i * self.num_samples + int(plan.info["sample"])
+        frames = self.policy.decode(current[i : i + 1], future[row : row + 1])[0, 1:]
+        return Trajectory(plan.poses, {**plan.info, "predicted_frames": frames})
+
+    def _choose(self, observation: Observation, candidates: np.ndarray) -> Trajectory:
+        index = 0
+        if self.num_samples > 1 and self.oracle:
+            index = oracle_ade(candidates, self._expert.act(observation).poses)
+        elif self.num_samples > 1:
+            index = medoid(candidates)
+        info = {
+            "agent": self.name,
+            "inference": "with-video" if self.with_video else "action-only",
+            "steps": self.steps,
+            "num_samples": self.num_samples,
+            "selection": self.selection if self.num_samples > 1 else "single",
+            "oracle": self.oracle,
+            "sample": int(index),
+            "checkpoint_sha256": self.policy.sha256,
+        }
+        return Trajectory(candidates[index], info)

@@ -1,0 +1,157 @@
+"""Normalisation statistics (z-scores) of ego status, plan poses and latents, and the preprocessing.
+
+Training and inference share these functions, so a camera frame becomes the same tensor in
+both (the training builder calls :func:`resize_frames` on the same 128 px renders the
+environment produces).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor
+
+NUM_COMMANDS = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class NormStats:
+    """Training-set statistics.
+
+    Attributes:
+        ego_mean: (4,) mean of (vx, vy, ax, ay) in m/s and m/s^2.
+        ego_std: (4,) their standard deviations.
+        action_mean: (8, 3) mean of the target poses (x m, y m, heading rad) per waypoint.
+        action_std: (8, 3) their standard deviations.
+        latent_mean: (C_lat,) per-channel mean of the codec latents.
+        latent_std: (C_lat,) per-channel standard deviation.
+    """
+
+    ego_mean: np.ndarray
+    ego_std: np.ndarray
+    action_mean: np.ndarray
+    action_std: np.ndarray
+    latent_mean: np.ndarray
+    latent_std: np.ndarray
+
+    SHAPES: ClassVar[dict[str, tuple[int, ...]]] = {
+        "ego_mean": (4,),
+        "ego_std": (4,),
+        "action_mean": (8, 3),
+        "action_std": (8, 3),
+    }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready lists (float64 values round-trip exactly through JSON)."""
+        return {f.name: np.asarray(getattr(self, f.name), dtype=np.float64).tolist() for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str, latent_channels: int) -> NormStats:
+        """Parse and check shapes.
+
+        Raises:
+            ValueError: Naming ``source``, the field, the expected and the found shape.
+        """
+        shapes = {**cls.SHAPES, "latent_mean": (latent_channels,), "latent_std": (latent_channels,)}
+        values = {}
+        for name, shape in shapes.items():
+            if name not in data:
+                raise ValueError(f"{source}: normalization.{name}: expected a list of shape {shape}, found nothing")
+            arr = np.asarray(data[name], dtype=np.float64)
+            if arr.shape != shape or not np.all(np.isfinite(arr)):
+                raise ValueError(
+                    f"{source}: normalization.{name}: expected finite values of shape {shape}, found {arr.shape}"
+                )
+            if name.endswith("std") and np.any(arr <= 0):
+                raise ValueError(f"{source}: normalization.{name}: expected positive values, found {arr.min()}")
+            values[name] = arr
+        return cls(**values)
+
+
+def fit_stats(velocity: np.ndarray, acceleration: np.ndarray, poses: np.ndarray, latents: np.ndarray) -> NormStats:
+    """Statistics of a training set (stds floored at 1e-3 so constant columns stay finite)."""
+    ego = np.concatenate([velocity, acceleration], axis=1).astype(np.float64)
+    flat = latents.astype(np.float64).transpose(1, 0, 2, 3, 4).reshape(latents.shape[1], -1)
+    return NormStats(
+        ego.mean(0),
+        np.maximum(ego.std(0), 1e-3),
+        poses.astype(np.float64).mean(0),
+        np.maximum(poses.astype(np.float64).std(0), 1e-3),
+        flat.mean(1),
+        np.maximum(flat.std(1), 1e-3),
+    )
+
+
+def resize_frames(images: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, height, width, 3) uint8 by averaging whole blocks of pixels, rounded.
+
+    Plain numpy (no torch threads, so it is safe in forked workers). The camera size must be an
+    integer multiple of the model's: the environment's 128 px camera and the tiny preset's 64 px.
+
+    Raises:
+        ValueError: Wrong dtype or shape, or a size that is not an integer multiple.
+    """
+    images = np.asarray(images)
+    if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+        raise ValueError(f"images: expected (N, H, W, 3) uint8, found {images.shape} {images.dtype}")
+    n, h, w, _ = images.shape
+    if (h, w) == (height, width):
+        return images
+    if h % height or w % width:
+        raise ValueError(
+            f"images: expected a camera size that is an integer multiple of the model's {height}x{width}, found {h}x{w}"
+        )
+    fy, fx = h // height, w // width
+    blocks = images.reshape(n, height, fy, width, fx, 3).astype(np.float64)
+    return np.round(blocks.mean(axis=(2, 4))).astype(np.uint8)
+
+
+def frames_to_tensor(images: np.ndarray, dtype: torch.dtype = torch.float32) -> Tensor:
+    """(..., H, W, 3) uint8 -> (..., 3, H, W) in [-1, 1]."""
+    x = torch.from_numpy(np.ascontiguousarray(images)).to(dtype)
+    return (x / 127.5 - 1.0).movedim(-1, -3)
+
+
+def tensor_to_frames(x: Tensor) -> np.ndarray:
+    """(..., 3, H, W) in [-1, 1] -> (..., H, W, 3) uint8."""
+    return ((x.detach().float().clamp(-1, 1) + 1.0) * 127.5).round().to(torch.uint8).movedim(-3, -1).numpy()
+
+
+def ego_vector(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarray, stats: NormStats) -> np.ndarray:
+    """(B, 8) model ego input: command one-hot (4), then z-scored velocity (2) and acceleration (2).
+
+    The order (command, velocity, acceleration) is FastWAM_navsim's and is frozen here.
+    """
+    command = np.asarray(command, dtype=np.int64)
+    if np.any((command < 0) | (command >= NUM_COMMANDS)):
+        raise ValueError(f"command: expected values in 0..{NUM_COMMANDS - 1}, found {np.unique(command).tolist()}")
+    onehot = np.eye(NUM_COMMANDS)[command]
+    motion = (np.concatenate([velocity, acceleration], axis=-1) - stats.ego_mean) / stats.ego_std
+    return np.concatenate([onehot, motion], axis=-1)
+
+
+def normalize_actions(poses: np.ndarray, stats: NormStats) -> np.ndarray:
+    """(B, 8, 3) poses -> z-scores."""
+    return (np.asarray(poses, dtype=np.float64) - stats.action_mean) / stats.action_std
+
+
+def denormalize_actions(actions: np.ndarray, stats: NormStats) -> np.ndarray:
+    """(B, 8, 3) z-scores -> poses (x, y, heading) in the ego frame."""
+    return np.asarray(actions, dtype=np.float64) * stats.action_std + stats.action_mean
+
+
+def normalize_latents(latents: Tensor, stats: NormStats) -> Tensor:
+    """(B, C, T, h, w) codec latents -> per-channel z-scores."""
+    mean = torch.as_tensor(stats.latent_mean, dtype=latents.dtype).view(1, -1, 1, 1, 1)
+    std = torch.as_tensor(stats.latent_std, dtype=latents.dtype).view(1, -1, 1, 1, 1)
+    return (latents - mean) / std
+
+
+def denormalize_latents(latents: Tensor, stats: NormStats) -> Tensor:
+    """Inverse of :func:`normalize_latents`."""
+    mean = torch.as_tensor(stats.latent_mean, dtype=latents.dtype).view(1, -1, 1, 1, 1)
+    std = torch.as_tensor(stats.latent_std, dtype=latents.dtype).view(1, -1, 1, 1, 1)
+    return latents * std + mean

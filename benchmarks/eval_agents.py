@@ -1,0 +1,72 @@
+"""Score agents on a suite and print a table (the measurement behind the README's Metis numbers).
+
+Usage: python benchmarks/eval_agents.py --suite navtest --mode closed-loop --agents metis constant_velocity
+
+Every scene counts: a scene that fails is 0 in the mean and is listed. ``--num`` scores only
+the first scenes. Agent options go as ``name:key=value,key=value`` (e.g. ``metis:steps=2``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+from agents import make_agent
+from metis_eval.rollout import HEADLINE, RolloutOptions, run_scenes
+from scenarios.suites import load_suite
+
+
+def parse_agent(spec: str):
+    name, _, opts = spec.partition(":")
+    options = {}
+    for item in filter(None, opts.split(",")):
+        key, _, value = item.partition("=")
+        options[key] = int(value) if value.lstrip("-").isdigit() else value
+    return name, options
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--suite", default="navtest")
+    parser.add_argument("--root", default=None)
+    parser.add_argument("--mode", default="closed-loop", choices=["pseudo", "closed-loop"])
+    parser.add_argument("--traffic", default="log", choices=["log", "reactive"])
+    parser.add_argument("--agents", nargs="+", default=["metis", "constant_velocity"])
+    parser.add_argument("--num", type=int, default=None)
+    parser.add_argument("--batch", type=int, default=8)
+    args = parser.parse_args()
+    suite = load_suite(args.suite, args.root)
+    scenes = [suite.load(sid) for sid in suite.scene_ids[: args.num]]
+    options = RolloutOptions(mode=args.mode, traffic=args.traffic, batch_size=args.batch)
+    print(f"# {args.suite} ({len(scenes)} scenes), {args.mode}, {args.traffic} traffic")
+    print("| agent | EPDMS | coverage | stage 1 | stage 2 | PDMS | " + " | ".join(HEADLINE) + " | s/scene |")
+    print("|---|" + "---|" * (6 + len(HEADLINE)))
+    for spec in args.agents:
+        name, opts = parse_agent(spec)
+        agent = make_agent(name, **opts)
+        start = time.perf_counter()
+        results = run_scenes(agent, scenes, options)
+        wall = (time.perf_counter() - start) / len(scenes)
+        scored = [r for r in results if r.scored]
+        epdms = np.mean([r.epdms if r.scored else 0.0 for r in results])
+        pdms = np.mean([r.pdms if r.scored else 0.0 for r in results])
+        s1 = np.mean([r.stages[0].epdms for r in scored]) if scored else 0.0
+        s2 = np.mean([r.stages[1].epdms for r in scored if len(r.stages) > 1]) if scored else 0.0
+        subs = [np.mean([r.subscores.get(k, np.nan) for r in scored]) for k in HEADLINE]
+        print(
+            f"| {agent.name} ({spec}) | {epdms:.3f} | {len(scored)}/{len(results)} | {s1:.3f} | {s2:.3f} | "
+            f"{pdms:.3f} | " + " | ".join(f"{v:.3f}" for v in subs) + f" | {wall:.2f} |",
+            flush=True,
+        )
+        for r in results:
+            if not r.scored:
+                print(f"  - {r.scene_id}: {r.outcome}: {r.error}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""``metis-eval train``: build training data from a suite, train the codec, then the Metis MoT."""
+
+from __future__ import annotations
+
+import dataclasses
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from metis_eval.cli.scenarios_cmd import _load, console
+
+
+def train(
+    preset: Annotated[str, typer.Option(help="Model preset: tiny (CPU) or paper (6B).")] = "tiny",
+    suite: Annotated[
+        str, typer.Option(help="Training suite (generate it first with `scenarios generate`).")
+    ] = "navtrain",
+    mask: Annotated[str, typer.Option(help="Attention mask: asymmetric, joint or isolated.")] = "asymmetric",
+    steps: Annotated[int, typer.Option(min=1, help="MoT optimiser steps.")] = 3000,
+    out: Annotated[Path | None, typer.Option(help="Checkpoint directory (default out/metis-<preset>-<mask>).")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from <out>/train_state if it exists.")] = False,
+    num_scenes: Annotated[int | None, typer.Option(min=1, help="Use only the first scenes of the suite.")] = None,
+    root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
+    batch_size: Annotated[int, typer.Option(min=1)] = 32,
+    lr: Annotated[float, typer.Option(help="Peak AdamW learning rate.")] = 3e-4,
+    codec_steps: Annotated[int, typer.Option(min=0, help="Codec steps, trained first and then frozen.")] = 1500,
+    video_loss_weight: Annotated[float, typer.Option(help="lambda in L = L_action + lambda L_video.")] = 1.0,
+    save_every: Annotated[int, typer.Option(min=0, help="Save resumable state every N steps (0: end only).")] = 500,
+    seed: Annotated[int, typer.Option(help="Seeds initialisation, batches and noise.")] = 0,
+    workers: Annotated[int, typer.Option(min=1, help="Processes rendering training clips.")] = 1,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+    cache_dir: Annotated[Path, typer.Option(help="Where built training data is cached.")] = Path("generated/training"),
+) -> None:
+    """Train a Metis checkpoint (safetensors + JSON) on a scenario suite."""
+    import torch
+
+    from agents.metis.config import preset as get_preset
+    from agents.metis.train import TrainOptions
+    from agents.metis.train import train as run_training
+    from metis_eval.training.data import DataSpec, load_or_build
+
+    try:
+        config = get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
+    except KeyError as err:
+        raise typer.BadParameter(str(err.args[0]), param_hint="--preset") from None
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--mask") from None
+    if threads:
+        torch.set_num_threads(threads)
+    options = TrainOptions(
+        steps=steps, batch_size=batch_size, lr=lr, codec_steps=codec_steps, save_every=save_every, seed=seed
+    )
+    out = out or Path("out") / f"metis-{preset}-{mask}"
+    loaded = _load(suite, root)
+    spec = DataSpec(image_height=config.image_height, image_width=config.image_width, seed=seed)
+    count = min(num_scenes or len(loaded.scene_ids), len(loaded.scene_ids))
+    with _bar() as bar:
+        task = bar.add_task(f"rendering {suite} clips", total=count, info="")
+        data, key = load_or_build(
+            loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
+        )
+        bar.update(task, completed=count)
+    console.print(f"{len(data)} samples from {count} scenes (cache key {key})")
+    metadata = {
+        "suite": suite,
+        "data_key": key,
+        "data_spec": {k: str(v) for k, v in dataclasses.asdict(spec).items()},
+        "command": shlex.join(["metis-eval", *sys.argv[1:]]),
+    }
+    with _bar() as bar:
+        tasks = {}
+
+        def on_progress(phase: str, step: int, total: int, metrics: dict[str, float]) -> None:
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(f"training {phase}", total=total, info="")
+            if step % 10 == 0 or step == total:
+                info = " ".join(f"{k} {v:.4f}" for k, v in metrics.items())
+                bar.update(tasks[phase], completed=step, info=info)
+                if not console.is_terminal and (step % 100 == 0 or step == total):
+                    console.print(f"{phase} step {step}/{total}: {info}")  # a log file gets plain lines
+
+        policy = run_training(data, config, options, out, resume=resume, on_progress=on_progress, metadata=metadata)
+    meta = policy.metadata
+    console.print(
+        f"[green]saved[/] {out} in {meta['wall_time_s']:.0f} s: loss {meta['final_loss']:.4f} "
+        f"(action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
+    )
+
+
+def _bar() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[info]}"),
+        console=console,
+    )
