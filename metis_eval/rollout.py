@@ -13,7 +13,10 @@ publishes events; recording, logging and progress are subscribers.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Sequence
@@ -57,6 +60,9 @@ class RolloutOptions:
         batch_size: Scenes stepped in lockstep (one ``act_batch`` per step).
         step_scores: Score every closed-loop plan one-shot (the per-step sub-scores recordings
             show); off, only the stages are scored.
+        step_timeout: Seconds one planning call may take; past it the scenes of that call end
+            with outcome ``timeout`` (None: no limit). Enforced with SIGALRM, so only in the main
+            thread, and a call stuck inside C code is interrupted when it returns to Python.
     """
 
     mode: str = "closed-loop"
@@ -66,6 +72,7 @@ class RolloutOptions:
     bev: BevConfig = BevConfig()
     batch_size: int = 1
     step_scores: bool = True
+    step_timeout: float | None = None
 
     def __post_init__(self) -> None:
         EnvConfig(mode=self.mode, traffic=self.traffic)  # validates both
@@ -188,6 +195,29 @@ class AgentError(Exception):
     """The agent raised or returned an unusable plan."""
 
 
+class StepTimeout(BaseException):
+    """A planning call ran past ``RolloutOptions.step_timeout``."""
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float | None):
+    """Raise :class:`StepTimeout` in the main thread if the block runs longer than ``seconds``."""
+    if not seconds or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise StepTimeout(f"the agent took longer than {seconds:g} s to plan (step timeout)")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def _sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: str) -> EnvConfig:
     return EnvConfig(
         mode=mode,
@@ -198,8 +228,33 @@ def _sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: s
     )
 
 
-def _act(agent: Agent, observations: list[Observation]) -> list[Trajectory | AgentError]:
-    """Plans for a batch; if the batch call fails, each observation is retried alone."""
+class PlanTimeout(AgentError):
+    """One observation's planning ran past the step timeout."""
+
+
+def _act(agent: Agent, observations: list[Observation], timeout: float | None = None) -> list[Trajectory | AgentError]:
+    """Plans for a batch; if the batch call fails or times out, each observation is retried alone.
+
+    A batch that times out is retried one observation at a time, each with the full timeout, so
+    only the scenes whose own planning hangs end as ``timeout``.
+    """
+    try:
+        with _deadline(timeout):
+            return _act_unguarded(agent, observations)
+    except StepTimeout as err:
+        if len(observations) == 1:
+            return [PlanTimeout(str(err))]
+    out: list[Trajectory | AgentError] = []
+    for observation in observations:
+        try:
+            with _deadline(timeout):
+                out += _act_unguarded(agent, [observation])
+        except StepTimeout as err:
+            out.append(PlanTimeout(str(err)))
+    return out
+
+
+def _act_unguarded(agent: Agent, observations: list[Observation]) -> list[Trajectory | AgentError]:
     try:
         plans = agent.act_batch(observations)
         if len(plans) != len(observations):
@@ -236,6 +291,8 @@ def _pseudo_batch(agent: Agent, scenarios: list[Scenario], options: RolloutOptio
             sub.on_scene_start(scenario, options, agent)
         try:
             result = _pseudo_scene(agent, scenario, options, config, subscribers, start)
+        except PlanTimeout as err:
+            result = failed(scenario, scenario.id, options, "timeout", str(err), time.perf_counter() - start)
         except AgentError as err:
             result = failed(scenario, scenario.id, options, "agent_error", str(err), time.perf_counter() - start)
         except Exception as err:
@@ -255,7 +312,7 @@ def _pseudo_scene(agent, scenario, options, config, subscribers, start) -> Scene
     observations = [core.observe(s, sensors, privileged=privileged) for s in states]
     raw: list[Trajectory | AgentError] = []
     for i in range(0, len(observations), options.batch_size):
-        raw += _act(agent, observations[i : i + options.batch_size])
+        raw += _act(agent, observations[i : i + options.batch_size], options.step_timeout)
     trajectories = {}
     for frame, plan in zip(frames, raw, strict=True):
         plans[frame.key] = _valid_poses(plan, frame.key)
@@ -273,7 +330,7 @@ def _pseudo_scene(agent, scenario, options, config, subscribers, start) -> Scene
         )
         for sub in subscribers:
             sub.on_step(event)
-    return _pseudo_result(scenario, options, scored, time.perf_counter() - start)
+    return pseudo_result(scenario, options, scored, time.perf_counter() - start)
 
 
 def _valid_poses(plan, key: str) -> np.ndarray:
@@ -285,7 +342,8 @@ def _valid_poses(plan, key: str) -> np.ndarray:
         raise AgentError(f"invalid plan: {err}") from None
 
 
-def _pseudo_result(scenario: Scenario, options: RolloutOptions, scored: TwoStageScore, wall_s: float) -> SceneResult:
+def pseudo_result(scenario: Scenario, options: RolloutOptions, scored: TwoStageScore, wall_s: float) -> SceneResult:
+    """The scene result of a two-stage pseudo-mode score."""
     k = len(scored.epdms.weights_now)
     stage_two_pdms = 0.5 * sum(
         w * scored.frames[f"s2/{j}"].pdms for j, w in enumerate(scored.epdms.weights_now)
@@ -346,7 +404,7 @@ def _closed_loop_batch(
         observations = []
         for s in active:
             observations.append(core.observe(s.state, s.sensors, privileged=privileged))
-        plans = _act(agent, observations)
+        plans = _act(agent, observations, options.step_timeout)
         for s, obs, plan in zip(active, observations, plans, strict=True):
             _advance(s, obs, plan, agent, options, config, subscribers)
     return [_finish(s, options, subscribers) for s in live]
@@ -357,6 +415,9 @@ def _advance(s: _Live, obs: Observation, plan, agent, options: RolloutOptions, c
         poses = _valid_poses(plan, f"{s.scenario.id}@{s.state.step}")
         info = dict(getattr(plan, "info", {}) or {})
         state, step_info = core.step(s.state, poses, info)
+    except PlanTimeout as err:
+        s.error = failed(s.scenario, s.scenario.id, options, "timeout", str(err), time.perf_counter() - s.started)
+        return
     except AgentError as err:
         s.error = failed(s.scenario, s.scenario.id, options, "agent_error", str(err), time.perf_counter() - s.started)
         return
@@ -378,7 +439,7 @@ def _end_stage(s: _Live, options: RolloutOptions, config: EnvConfig) -> None:
         s.stage_scores.append(
             core.score(s.state, options.scoring)
             if s.state.step >= s.state.start + STAGE_STEPS
-            else _terminated(s.state, options)
+            else score_terminated(s.state, options)
         )
         if len(s.stage_scores) == 1:
             s.state = _stage_two(s.state, config)
@@ -388,7 +449,7 @@ def _end_stage(s: _Live, options: RolloutOptions, config: EnvConfig) -> None:
         )
 
 
-def _terminated(state: core.SimState, options: RolloutOptions) -> StageScore:
+def score_terminated(state: core.SimState, options: RolloutOptions | ScoringOptions) -> StageScore:
     """A stage ended early by a termination event: score what was driven, padded by standing still."""
     from metrics.scoring import score_stage
 
@@ -404,7 +465,7 @@ def _terminated(state: core.SimState, options: RolloutOptions) -> StageScore:
         history=state.history,
         plan_states=[p.states for p in state.plans],
         human=False,
-        options=options.scoring,
+        options=options.scoring if isinstance(options, RolloutOptions) else options,
     )
 
 

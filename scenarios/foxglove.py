@@ -127,20 +127,20 @@ def box_cube(
 
 
 def agents_entity(tracks: Tracks, step: int, ns: int, lifetime_ns: int) -> SceneEntity:
-    """All valid background agents at ``step`` as cubes in one entity."""
+    """All valid background agents at logged ``step`` as cubes in one entity."""
+    column = (tracks.x[:, step], tracks.y[:, step], tracks.heading[:, step], tracks.valid[:, step])
+    return boxes_entity(tracks, *column, ns=ns, lifetime_ns=lifetime_ns)
+
+
+def boxes_entity(
+    tracks: Tracks, x: np.ndarray, y: np.ndarray, heading: np.ndarray, valid: np.ndarray, *, ns: int, lifetime_ns: int
+) -> SceneEntity:
+    """Agents at given (A,) states (rows follow ``tracks``; e.g. a simulated snapshot) as cubes."""
     cubes = []
-    for i in np.flatnonzero(tracks.valid[:, step]):
+    for i in np.flatnonzero(valid):
         kind = AgentType(int(tracks.agent_type[i]))
         cubes.append(
-            box_cube(
-                tracks.x[i, step],
-                tracks.y[i, step],
-                tracks.heading[i, step],
-                tracks.length[i],
-                tracks.width[i],
-                AGENT_HEIGHTS[kind],
-                AGENT_COLORS[kind],
-            )
+            box_cube(x[i], y[i], heading[i], tracks.length[i], tracks.width[i], AGENT_HEIGHTS[kind], AGENT_COLORS[kind])
         )
     return SceneEntity(
         timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns), cubes=cubes

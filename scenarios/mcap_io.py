@@ -23,8 +23,10 @@ Writing is deterministic: the same scenario gives the same bytes.
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -153,18 +155,41 @@ def write_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("wb") as stream:
-        writer = Writer(stream, chunk_size=512 * 1024, compression=CompressionType.ZSTD)
-        writer.start(profile=PROFILE, library=f"metis-eval {FORMAT}/{FORMAT_VERSION}")
-        channels = _register_channels(writer)
-        writer.add_metadata(
-            FORMAT, {"format_version": str(FORMAT_VERSION), "id": scenario.id, "content_hash": scenario.content_hash}
-        )
-        _write_static(writer, channels, scenario)
-        for step in range(scenario.num_steps):
-            _write_step(writer, channels, scenario, step)
-        writer.finish()
+        _write(scenario, stream)
     os.replace(tmp, path)
     return path
+
+
+def scenario_bytes(scenario: Scenario) -> bytes:
+    """The scenario log as bytes (identical to the file :func:`write_scenario` writes)."""
+    scenario.validate()
+    stream = io.BytesIO()
+    _write(scenario, stream)
+    return stream.getvalue()
+
+
+def read_scenario_bytes(data: bytes, name: str) -> Scenario:
+    """Read a scenario log held in memory (e.g. embedded in a recording); ``name`` labels errors."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scenario.mcap"
+        path.write_bytes(data)
+        try:
+            return read_scenario(path)
+        except McapFileError as err:
+            raise McapFileError(name, err.problem) from None
+
+
+def _write(scenario: Scenario, stream) -> None:
+    writer = Writer(stream, chunk_size=512 * 1024, compression=CompressionType.ZSTD)
+    writer.start(profile=PROFILE, library=f"metis-eval {FORMAT}/{FORMAT_VERSION}")
+    channels = _register_channels(writer)
+    writer.add_metadata(
+        FORMAT, {"format_version": str(FORMAT_VERSION), "id": scenario.id, "content_hash": scenario.content_hash}
+    )
+    _write_static(writer, channels, scenario)
+    for step in range(scenario.num_steps):
+        _write_step(writer, channels, scenario, step)
+    writer.finish()
 
 
 def _register_channels(writer: Writer) -> dict[str, int]:
@@ -356,4 +381,12 @@ def _enum(kind: type, value: Any, field: str):
         raise ValidationError(field, f"one of {[k.value for k in kind]}", repr(value)) from None
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "McapFileError", "read_scenario", "write_scenario"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "McapFileError",
+    "read_scenario",
+    "read_scenario_bytes",
+    "scenario_bytes",
+    "write_scenario",
+]

@@ -16,7 +16,7 @@ from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Attachment, Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -120,14 +120,30 @@ def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMe
     return topics, messages
 
 
-def salvage(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage], int]:
+@dataclass(frozen=True)
+class Salvaged:
+    """What could be read from a possibly truncated MCAP file.
+
+    Attributes:
+        topics: Topic -> schema name.
+        messages: Messages of complete chunks, in file order.
+        attachments: Attachment name -> data, for complete attachment records.
+        lost_bytes: Bytes after the last complete record (0 for an intact file).
+        complete: Whether the file ended with its footer (closed by its writer).
+    """
+
+    topics: dict[str, str]
+    messages: list[RawMessage]
+    attachments: dict[str, bytes]
+    lost_bytes: int
+    complete: bool
+
+
+def salvage(path: str | os.PathLike) -> Salvaged:
     """Recover every message in complete records of a possibly truncated MCAP file.
 
     A partially written chunk is lost as a whole (it is compressed), so recovery granularity
     is one chunk.
-
-    Returns:
-        (topic -> schema name, messages in file order, bytes that could not be read).
 
     Raises:
         McapFileError: If the file is missing, empty or not MCAP at all.
@@ -141,7 +157,8 @@ def salvage(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage], 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     messages: list[RawMessage] = []
-    consumed = 0
+    attachments: dict[str, bytes] = {}
+    consumed, complete = 0, False
     with path.open("rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise McapFileError(path, "not an MCAP file: nothing to recover")
@@ -152,13 +169,32 @@ def salvage(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage], 
                 schemas[record.id] = record
             elif isinstance(record, Channel):
                 channels[record.id] = record
+            elif isinstance(record, Attachment):
+                attachments[record.name] = bytes(record.data)
+            elif isinstance(record, Footer):
+                complete = True
             elif isinstance(record, Message) and record.channel_id in channels:
                 ch = channels[record.channel_id]
                 messages.append(
                     RawMessage(ch.topic, _schema_name(schemas.get(ch.schema_id)), record.log_time, record.data)
                 )
     topics = {ch.topic: _schema_name(schemas.get(ch.schema_id)) for ch in channels.values()}
-    return topics, messages, max(0, size - consumed)
+    lost = 0 if complete else max(0, size - consumed)
+    return Salvaged(topics, messages, attachments, lost, complete)
+
+
+def read_attachments(path: str | os.PathLike) -> dict[str, bytes]:
+    """Every attachment of a complete MCAP file, by name.
+
+    Raises:
+        McapFileError: On container-level damage.
+    """
+    check_container(path)
+    try:
+        with Path(path).open("rb") as f:
+            return {a.name: bytes(a.data) for a in SeekingReader(f).iter_attachments()}
+    except Exception as err:  # the mcap reader's own failures (struct.error and friends)
+        raise McapFileError(path, f"corrupt MCAP file ({type(err).__name__}: {err})") from None
 
 
 def _records(f) -> Iterator[tuple[Any, int]]:

@@ -6,6 +6,7 @@ Examples::
     metis-eval scenarios show mini-00003-cut_in --png cut_in.png
     metis-eval scenarios generate --suite navtest --num 50 --workers 2
     metis-eval train --preset tiny --suite navtrain --steps 3000 --out out/metis
+    metis-eval replay runs/demo/recordings/mini-00003-cut_in.closed-loop.mcap --rescore --render cut_in.gif
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import os
 import typer
 
 from metis_eval import __version__
-from metis_eval.cli import scenarios_cmd, train_cmd
+from metis_eval.cli import replay_cmd, scenarios_cmd, train_cmd
 
 app = typer.Typer(
     name="metis-eval",
@@ -26,6 +27,7 @@ app = typer.Typer(
 )
 app.add_typer(scenarios_cmd.app, name="scenarios")
 app.command("train")(train_cmd.train)
+app.command("replay")(replay_cmd.replay)
 
 
 @app.command()

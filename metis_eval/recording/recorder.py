@@ -1,0 +1,377 @@
+"""The MCAP recorder: a subscriber of the rollout loop, one file per scene and mode.
+
+Crash safety: each file is written as ``<name>.mcap.part`` and flushed (its chunk closed) after
+every plan, so a killed process loses at most the plan in progress (well under a second of
+wall time); a finished scene is closed with its summary and index and renamed to
+``<name>.mcap``. The flush points depend only on the rollout, so the same rollout gives the same
+chunks and bytes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import io
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from agents.base import Agent
+from metis_eval import __version__
+from metis_eval.env import core
+from metis_eval.recording.format import FORMAT, FORMAT_VERSION, PROFILE, SCENARIO_ATTACHMENT, SCHEMAS
+from metis_eval.sensors.camera import CameraConfig, FrontCamera
+from scenarios import foxglove as fox
+from scenarios.geometry import to_world
+from scenarios.mcap_io import scenario_bytes
+from scenarios.mcap_util import json_bytes
+from scenarios.reactive import AgentSnapshot
+from scenarios.scenario import Scenario
+from scenarios.types import SIM_DT
+
+STEP_NS = round(SIM_DT * 1e9)
+PLAN_RGBA = (0.1, 0.9, 0.9, 0.95)
+TRACKED_RGBA = (0.95, 0.3, 0.8, 0.8)
+ROUTE_RGBA = (0.3, 0.9, 0.3, 0.35)
+PREDICTED_KEY = "predicted_frames"
+"""A plan's ``info`` entry with (T, H, W, 3) uint8 predicted future frames (Metis with-video)."""
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]")
+
+
+def safe_name(name: str) -> str:
+    """A file-name-safe version of a scene id: no separators, no leading dots, at most 120 chars."""
+    cleaned = _SAFE.sub("_", name).lstrip(".") or "_"
+    return cleaned[:120]
+
+
+def recording_path(out_dir: str | os.PathLike, scene_id: str, mode: str) -> Path:
+    """Where the recording of ``scene_id`` in ``mode`` goes (always inside ``out_dir``)."""
+    return Path(out_dir) / f"{safe_name(scene_id)}.{mode}.mcap"
+
+
+def jsonable(value: Any) -> Any:
+    """Plan info and events as JSON data: numpy scalars and small arrays become numbers and lists."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items() if k != PREDICTED_KEY}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist() if value.size <= 1024 else f"<array {value.shape} {value.dtype}>"
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return repr(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
+def snapshot_dict(snapshot: AgentSnapshot) -> dict[str, list]:
+    """An agent snapshot as JSON lists (rows follow the scenario's tracks)."""
+    return {
+        "x": snapshot.x.tolist(),
+        "y": snapshot.y.tolist(),
+        "heading": snapshot.heading.tolist(),
+        "vx": snapshot.vx.tolist(),
+        "vy": snapshot.vy.tolist(),
+        "valid": [bool(v) for v in snapshot.valid],
+    }
+
+
+def config_dict(config) -> dict[str, Any]:
+    """An environment config as JSON data (sensor settings included)."""
+    return jsonable(dataclasses.asdict(config))
+
+
+def jpeg(image: np.ndarray, quality: int) -> bytes:
+    """JPEG bytes of an (H, W, 3) uint8 image (deterministic for the same pixels and quality)."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buffer, format="JPEG", quality=quality)
+    return buffer.getvalue()
+
+
+class McapRecorder:
+    """Records every scene of a rollout to ``out_dir``.
+
+    Args:
+        out_dir: Directory for the recordings.
+        suite: Suite name for the header.
+        agent_options: The options the agent was built with (for the header).
+        camera_every: Record the camera at every N-th plan (0: never).
+        jpeg_quality: JPEG quality of camera frames (1-95).
+        camera: Camera used when the agent did not ask for one (recordings always show the view).
+
+    Attributes:
+        paths: Finished recordings, in the order scenes ended.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | os.PathLike,
+        *,
+        suite: str = "",
+        agent_options: Mapping[str, Any] | None = None,
+        camera_every: int = 1,
+        jpeg_quality: int = 80,
+        camera: CameraConfig = CameraConfig(),
+    ) -> None:
+        if camera_every < 0:
+            raise ValueError(f"McapRecorder.camera_every: expected >= 0, found {camera_every}")
+        if not 1 <= jpeg_quality <= 95:
+            raise ValueError(f"McapRecorder.jpeg_quality: expected 1..95, found {jpeg_quality}")
+        self.out_dir = Path(out_dir)
+        self.suite, self.agent_options = suite, dict(agent_options or {})
+        self.camera_every, self.jpeg_quality, self.camera = camera_every, jpeg_quality, camera
+        self.paths: list[Path] = []
+        self._open: dict[str, SceneWriter] = {}
+
+    def on_scene_start(self, scenario: Scenario, options, agent: Agent) -> None:
+        """Open the scene's file and write its header, map and scenario."""
+        if scenario.id in self._open:
+            raise ValueError(f"McapRecorder: scene {scenario.id} is already being recorded")
+        header = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "evaluator_version": __version__,
+            "scene_id": scenario.id,
+            "scenario_type": scenario.scenario_type.value,
+            "content_hash": scenario.content_hash,
+            "suite": self.suite,
+            "mode": options.mode,
+            "traffic": options.traffic,
+            "agent": str(agent.name),
+            "agent_options": jsonable(self.agent_options),
+            "checkpoint_sha256": str(getattr(agent, "checkpoint_sha256", "") or ""),
+            "options": {"human_filter": options.human_filter},  # batch size and workers never change scores
+            "started_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        }
+        path = recording_path(self.out_dir, scenario.id, options.mode)
+        self._open[scenario.id] = SceneWriter(path, scenario, header, self)
+
+    def on_step(self, event) -> None:
+        """Record a plan and what it did."""
+        self._open[event.scene_id].record(event)
+
+    def on_scene_end(self, result) -> None:
+        """Write the result, close the file with its index and make it final."""
+        writer = self._open.pop(result.scene_id)
+        self.paths.append(writer.finish(result))
+
+
+class SceneWriter:
+    """One open recording."""
+
+    def __init__(self, path: Path, scenario: Scenario, header: dict[str, Any], recorder: McapRecorder) -> None:
+        self.path, self.scenario, self.recorder = path, scenario, recorder
+        self.part = path.with_name(path.name + ".part")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.stream = self.part.open("wb")
+        self.writer = Writer(self.stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=f"metis-eval {__version__}")
+        self.channels = self._register()
+        self.stage, self.row, self.plans = 0, 0, 0
+        self._sensor: FrontCamera | None = None
+        self.writer.add_metadata(FORMAT, {k: str(v) for k, v in header.items() if not isinstance(v, dict)})
+        self._json("/rollout/header", header, 0)
+        self.writer.flush()  # the header's chunk goes first: a file cut anywhere later still names its run
+        self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", scenario_bytes(scenario))
+        route = fox.path_entity(scenario.route.centerline, 0, 0, "route", ROUTE_RGBA)
+        update = fox.map_scene_update(scenario.roadmap, 0)
+        update.entities.append(route)
+        self._proto("/map", update, 0)
+        self.writer.flush()
+
+    def _register(self) -> dict[str, int]:
+        channels = {}
+        for topic, (name, schema) in SCHEMAS.items():
+            schema_id = self.writer.register_schema(name=name, encoding="jsonschema", data=schema)
+            channels[topic] = self.writer.register_channel(topic, "json", schema_id)
+        scene = register_schema(self.writer, SceneUpdate)
+        image = register_schema(self.writer, CompressedImage)
+        channels["/map"] = self.writer.register_channel("/map", "protobuf", scene)
+        channels["/scene"] = self.writer.register_channel("/scene", "protobuf", scene)
+        channels["/tf"] = self.writer.register_channel("/tf", "protobuf", register_schema(self.writer, FrameTransform))
+        channels["/camera"] = self.writer.register_channel("/camera", "protobuf", image)
+        channels["/camera/predicted"] = self.writer.register_channel("/camera/predicted", "protobuf", image)
+        return channels
+
+    def _json(self, topic: str, data: dict[str, Any], ns: int) -> None:
+        self.writer.add_message(self.channels[topic], log_time=ns, data=json_bytes(data), publish_time=ns)
+
+    def _proto(self, topic: str, message, ns: int) -> None:
+        self.writer.add_message(self.channels[topic], log_time=ns, data=message.SerializeToString(), publish_time=ns)
+
+    # ---- events ---------------------------------------------------------------------------
+
+    def record(self, event) -> None:
+        """Record one step event (closed loop) or frame event (pseudo)."""
+        if event.frame is not None:
+            self._frame(event)
+        else:
+            self._step(event)
+        self.plans += 1
+        self.writer.flush()
+
+    def _step(self, event) -> None:
+        state: core.SimState = event.state
+        if state.stage != self.stage:
+            self._stage_start(state)
+        plan = state.plans[-1]
+        rows = range(self.row + 1, state.step - state.start + 1)
+        info = event.info
+        self._json(
+            "/rollout/step",
+            {
+                "stage": state.stage,
+                "step": plan.step,
+                "plan": plan.poses.tolist(),
+                "plan_info": jsonable(plan.info),
+                "issued_from": plan.issued_from.tolist(),
+                "logged_start": bool(plan.logged_start),
+                "ego": [state.ego[r].tolist() for r in rows],
+                "agents": [snapshot_dict(state.agents[r]) for r in rows],
+                "reward": float(info.reward),
+                "subscores": {k: float(v) for k, v in info.subscores.items()},
+                "events": jsonable(info.events),
+                "observation": observation_dict(event.observation),
+            },
+            plan.step * STEP_NS,
+        )
+        world_plan = to_world(plan.poses, plan.issued_from[:3])
+        for r in rows:
+            ns = (state.start + r) * STEP_NS
+            self._world(ns, state.ego[r], state.agents[r], state.start + r, world_plan, plan.states, "")
+        self._images(event, plan.step, plan.issued_from, state.agents[self.row], plan.info)
+        self.row = rows.stop - 1
+
+    def _stage_start(self, state: core.SimState) -> None:
+        self.stage, self.row = state.stage, 0
+        history = None if state.history is None else state.history.tolist()
+        self._json(
+            "/rollout/stage",
+            {
+                "stage": state.stage,
+                "start": state.start,
+                "config": config_dict(state.config),
+                "ego": state.ego[0].tolist(),
+                "agents": snapshot_dict(state.agents[0]),
+                "history": history,
+            },
+            state.start * STEP_NS,
+        )
+
+    def _frame(self, event) -> None:
+        state: core.SimState = event.state
+        frame = event.frame
+        ns = state.step * STEP_NS
+        info = dict(getattr(event.plan, "info", {}) or {})
+        self._json(
+            "/rollout/frame",
+            {
+                "key": event.key,
+                "stage": event.stage,
+                "step": state.step,
+                "plan": frame.plan.tolist(),
+                "plan_info": jsonable(info),
+                "ego": state.ego_state.tolist(),
+                "epdms": float(frame.epdms),
+                "pdms": float(frame.pdms),
+                "subscores": {k: float(v) for k, v in frame.subscores.items()},
+                "observation": observation_dict(event.observation),
+            },
+            ns,
+        )
+        world_plan = to_world(frame.plan, state.ego_state[:3])
+        self._world(ns, state.ego_state, state.agents[0], state.step, world_plan, frame.states, f"/{event.key}")
+        if event.key == "orig":
+            self._images(event, state.step, state.ego_state, state.agents[0], info)
+
+    def _world(self, ns, ego, snapshot, step, world_plan, tracked, suffix: str) -> None:
+        """The ego, agents, lights and plan at one tick on ``/scene`` and ``/tf``."""
+        scenario, life = self.scenario, STEP_NS
+        entities = [
+            fox.ego_entity(ego, ns, life, f"ego{suffix}"),
+            fox.boxes_entity(
+                scenario.tracks, snapshot.x, snapshot.y, snapshot.heading, snapshot.valid, ns=ns, lifetime_ns=life
+            ),
+            fox.lights_entity(scenario.roadmap, scenario.lights, min(step, scenario.num_steps - 1), ns, life),
+            fox.path_entity(world_plan[:, :2], ns, life, f"plan{suffix}", PLAN_RGBA),
+            fox.path_entity(tracked[:, :2], ns, life, f"tracked{suffix}", TRACKED_RGBA),
+        ]
+        self._proto("/scene", SceneUpdate(entities=entities), ns)
+        self._proto("/tf", fox.ego_transform(ego, ns), ns)
+
+    def _images(self, event, step: int, ego: np.ndarray, snapshot: AgentSnapshot, info: Mapping[str, Any]) -> None:
+        every = self.recorder.camera_every
+        ns = step * STEP_NS
+        if every and self.plans % every == 0:
+            image = event.observation.camera
+            if image is None:
+                image = self._render(step, ego, snapshot)
+            self._image("/camera", image, ns)
+        predicted = info.get(PREDICTED_KEY)
+        if predicted is not None:
+            self._image("/camera/predicted", np.concatenate(list(np.asarray(predicted)), axis=1), ns)
+
+    def _render(self, step: int, ego: np.ndarray, snapshot: AgentSnapshot) -> np.ndarray:
+        if self._sensor is None:
+            self._sensor = FrontCamera(self.scenario.roadmap, self.recorder.camera)
+        return self._sensor.render(ego, core.scene_boxes(self.scenario, step, snapshot))
+
+    def _image(self, topic: str, image: np.ndarray, ns: int) -> None:
+        message = CompressedImage(
+            timestamp=fox.stamp(ns),
+            frame_id=fox.EGO_FRAME,
+            data=jpeg(image, self.recorder.jpeg_quality),
+            format="jpeg",
+        )
+        self._proto(topic, message, ns)
+
+    def finish(self, result) -> Path:
+        """Write the scene's result, close the file and move it into place."""
+        end = max(self.scenario.num_steps, 1) * STEP_NS
+        self._json("/rollout/result", result_dict(result), end)
+        self.writer.finish()
+        self.stream.close()
+        os.replace(self.part, self.path)
+        return self.path
+
+
+def observation_dict(observation) -> dict[str, Any]:
+    """What the agent was told besides images."""
+    status = observation.ego_status
+    return {
+        "velocity": np.asarray(status.velocity).tolist(),
+        "acceleration": np.asarray(status.acceleration).tolist(),
+        "command": int(status.command),
+        "instruction": observation.instruction,
+        "time_s": float(observation.time_s),
+    }
+
+
+def result_dict(result) -> dict[str, Any]:
+    """A scene result as JSON data."""
+    return {
+        "outcome": result.outcome,
+        "error": result.error,
+        "epdms": float(result.epdms),
+        "pdms": float(result.pdms),
+        "subscores": {k: float(v) for k, v in result.subscores.items()},
+        "stages": [
+            {"stage": s.stage, "epdms": float(s.epdms), "pdms": float(s.pdms), "subscores": dict(s.subscores)}
+            for s in result.stages
+        ],
+        "wall_s": float(result.wall_s),
+    }

@@ -1,0 +1,233 @@
+"""Re-score a recording from what it holds: the embedded scenario and the recorded states.
+
+Closed loop: each stage's world is rebuilt from the recorded ego ticks, agent snapshots and
+plans; every plan is re-tracked from where it was issued and must reproduce the recorded ticks;
+each plan's one-shot sub-scores, each stage's scores and the scene's are recomputed and compared
+with the recorded values exactly (JSON keeps floats exact). Pseudo mode re-runs NAVSIM's
+two-stage scoring on the recorded plans.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from metis_eval.env import core
+from metis_eval.env.config import EnvConfig
+from metis_eval.recording.reader import Recording, StageStart, StepRecord
+from metis_eval.rollout import RolloutOptions, pseudo_result, score_terminated
+from metrics.scoring import ScoringOptions, StageScore, score_two_stage, simulate_from
+from metrics.traffic import reactive_policy
+from scenarios.types import STAGE_STEPS
+
+
+@dataclasses.dataclass(frozen=True)
+class Rescored:
+    """What re-scoring found.
+
+    Attributes:
+        differences: Every mismatch, in the order checked (empty: the recording is reproduced).
+        epdms: The recomputed scene EPDMS (None if the scene did not score).
+        pdms: The recomputed scene PDMS.
+        checked: How many values were compared.
+    """
+
+    differences: tuple[str, ...]
+    epdms: float | None
+    pdms: float | None
+    checked: int
+
+    @property
+    def ok(self) -> bool:
+        """Whether everything matched."""
+        return not self.differences
+
+
+class _Compare:
+    def __init__(self) -> None:
+        self.differences: list[str] = []
+        self.checked = 0
+
+    def value(self, where: str, recorded: Any, recomputed: Any) -> None:
+        self.checked += 1
+        if not _same(recorded, recomputed):
+            self.differences.append(f"{where}: recorded {recorded!r}, recomputed {recomputed!r}")
+
+    def scores(self, where: str, recorded: dict[str, float], recomputed: dict[str, float]) -> None:
+        for key in sorted(set(recorded) | set(recomputed)):
+            self.value(f"{where}.{key}", recorded.get(key), None if key not in recomputed else float(recomputed[key]))
+
+    def array(self, where: str, recorded: np.ndarray, recomputed: np.ndarray) -> None:
+        self.checked += 1
+        if recorded.shape != recomputed.shape or not np.array_equal(recorded, recomputed):
+            self.differences.append(f"{where}: recorded and recomputed arrays differ")
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
+        return True
+    return a == b
+
+
+def scoring_options(recording: Recording) -> ScoringOptions:
+    """The scoring options the recorded rollout used."""
+    header = recording.header
+    traffic = reactive_policy if header["traffic"] == "reactive" else None
+    return ScoringOptions(human_filter=header["options"].get("human_filter", "post_fix"), traffic=traffic)
+
+
+def rescore(recording: Recording) -> Rescored:
+    """Recompute every recorded score from the recording alone.
+
+    Raises:
+        ValueError: If the recording has no result (cut before the scene ended).
+    """
+    if recording.result is None:
+        raise ValueError(f"{recording.path}: no recorded result (the file ends before the scene did)")
+    compare = _Compare()
+    if recording.mode == "pseudo":
+        epdms, pdms = _rescore_pseudo(recording, compare)
+    else:
+        epdms, pdms = _rescore_closed_loop(recording, compare)
+    return Rescored(tuple(compare.differences), epdms, pdms, compare.checked)
+
+
+def _rescore_pseudo(recording: Recording, compare: _Compare) -> tuple[float | None, float | None]:
+    result = recording.result
+    if result["outcome"] != "scored":
+        compare.value("result.epdms of an unscored scene", result["epdms"], 0.0)
+        return None, None
+    plans = {f.key: f.plan for f in recording.frames}
+    options = RolloutOptions(
+        mode="pseudo", traffic=recording.header["traffic"], human_filter=scoring_options(recording).human_filter
+    )
+    scored = score_two_stage(recording.scenario, plans, options.scoring)
+    for frame in recording.frames:
+        again = scored.frames[frame.key]
+        compare.value(f"frame {frame.key} epdms", frame.epdms, float(again.epdms))
+        compare.value(f"frame {frame.key} pdms", frame.pdms, float(again.pdms))
+        compare.scores(f"frame {frame.key} subscores", frame.subscores, again.subscores)
+    scene = pseudo_result(recording.scenario, options, scored, 0.0)
+    _compare_result(compare, result, scene.epdms, scene.pdms, scene.stages)
+    return scene.epdms, scene.pdms
+
+
+def _rescore_closed_loop(recording: Recording, compare: _Compare) -> tuple[float | None, float | None]:
+    options = scoring_options(recording)
+    stage_scores: list[StageScore] = []
+    previous_end: np.ndarray | None = None
+    for stage in recording.stages:
+        steps = [s for s in recording.steps if s.stage == stage.stage]
+        if previous_end is not None:
+            compare.array(f"stage {stage.stage} start ego", stage.ego, previous_end[-1])
+            if stage.history is not None and len(previous_end) >= 16:
+                compare.array(f"stage {stage.stage} history", stage.history, previous_end[-16:-2])
+        state = _replay_stage(recording, stage, steps, compare)
+        previous_end = state.executed
+        if state.step >= state.start + STAGE_STEPS:
+            stage_scores.append(core.score(state, options))
+        elif state.done:
+            stage_scores.append(score_terminated(state, options))
+    result = recording.result
+    if result["outcome"] != "scored":
+        compare.value("result.epdms of an unscored scene", result["epdms"], 0.0)
+        return None, None
+    if len(stage_scores) != 2:
+        compare.value("number of scored stages", 2, len(stage_scores))
+        return None, None
+    one, two = stage_scores
+    stages = [(1, one.epdms, one.pdms, one.subscores), (2, two.epdms, two.pdms, two.subscores)]
+    _compare_result(compare, result, one.epdms * two.epdms, one.pdms, stages)
+    return one.epdms * two.epdms, one.pdms
+
+
+def _env_config(data: dict[str, Any]) -> EnvConfig:
+    return EnvConfig(
+        mode=data["mode"],
+        traffic=data["traffic"],
+        replan_steps=int(data["replan_steps"]),
+        camera=None,
+        bev=None,
+        reward=data["reward"],
+        terminate_on=tuple(data["terminate_on"]),
+        events=bool(data["events"]),
+    )
+
+
+def _replay_stage(recording: Recording, stage: StageStart, steps: list[StepRecord], compare: _Compare) -> core.SimState:
+    """Rebuild a stage's ``SimState`` tick by tick, re-checking tracking and step scores."""
+    config = _env_config(stage.config)
+    ego = np.zeros((STAGE_STEPS + 1, 11))
+    valid = np.zeros(STAGE_STEPS + 1, dtype=bool)
+    ego[0], valid[0] = stage.ego, True
+    state = core.SimState(
+        recording.scenario,
+        config,
+        stage.start,
+        stage.start,
+        ego,
+        valid,
+        (stage.agents,),
+        (),
+        stage.history,
+        None,
+        stage.stage,
+        recording.scenario.ego.states,
+    )
+    for record in steps:
+        state = _replay_step(state, record, compare)
+    return state
+
+
+def _replay_step(state: core.SimState, record: StepRecord, compare: _Compare) -> core.SimState:
+    where = f"stage {record.stage} plan at step {record.step}"
+    compare.value(f"{where}: issue step", record.step, state.step)
+    compare.array(f"{where}: issued_from", record.issued_from, state.ego_state)
+    ticks = len(record.ego)
+    tracked = simulate_from(record.issued_from, record.plan, logged_start=record.logged_start, steps=ticks)
+    compare.array(f"{where}: driven ego ticks vs re-tracked plan", record.ego, tracked[1 : ticks + 1])
+    ego, valid = state.ego.copy(), state.ego_valid.copy()
+    rows = slice(state.step - state.start + 1, state.step - state.start + 1 + ticks)
+    ego[rows], valid[rows] = record.ego, True
+    plan = core.PlanRecord(record.step, record.plan, record.issued_from, record.logged_start, record.plan_info)
+    after = dataclasses.replace(
+        state,
+        step=state.step + ticks,
+        ego=ego,
+        ego_valid=valid,
+        agents=(*state.agents, *record.agents),
+        plans=(*state.plans, plan),
+    )
+    reward, subscores = core.plan_reward(state, after, record.plan)
+    compare.value(f"{where}: reward", record.reward, float(reward))
+    compare.scores(f"{where}: subscores", record.subscores, subscores)
+    if state.config.events:
+        events = core.detect_events(after, since=state.step)
+        for name in sorted(set(record.events) | set(events)):
+            compare.value(f"{where}: event {name}", record.events.get(name), _plain(events.get(name)))
+    ended = after.step >= after.start + STAGE_STEPS or _terminates(after, record)
+    return dataclasses.replace(after, done=ended)
+
+
+def _terminates(state: core.SimState, record: StepRecord) -> bool:
+    return any(record.events.get(name) for name in state.config.terminate_on)
+
+
+def _compare_result(compare: _Compare, result: dict[str, Any], epdms: float, pdms: float, stages) -> None:
+    compare.value("scene epdms", result["epdms"], float(epdms))
+    compare.value("scene pdms", result["pdms"], float(pdms))
+    recorded = {s["stage"]: s for s in result["stages"]}
+    for stage in stages:
+        number, s_epdms, s_pdms, s_subscores = (
+            (stage.stage, stage.epdms, stage.pdms, stage.subscores) if hasattr(stage, "stage") else stage
+        )
+        row = recorded.get(number, {})
+        compare.value(f"stage {number} epdms", row.get("epdms"), float(s_epdms))
+        compare.value(f"stage {number} pdms", row.get("pdms"), float(s_pdms))
+        compare.scores(f"stage {number} subscores", row.get("subscores", {}), s_subscores)
