@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export SDL_VIDEODRIVER := offscreen
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup test demo bench lint format clean
+.PHONY: setup test demo bench checkpoint lint format clean
 
 setup: $(STAMP)
 
@@ -22,17 +22,31 @@ $(STAMP): pyproject.toml
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadfile -q
 
+# The main job: the shipped Metis checkpoint and the baselines on the shipped mini suite in both
+# modes, the leaderboard (markdown on stdout, HTML report), and a GIF of one Metis scene.
+DEMO_OUT := out/demo
 demo: setup
-	$(BIN)/metis-eval scenarios list
-	$(BIN)/metis-eval scenarios list --suite mini
-	$(BIN)/metis-eval scenarios show mini-00003-cut_in --png out/demo/mini-00003-cut_in.png
-	$(BIN)/metis-eval scenarios generate --suite navtest --num 10 --workers 2 --out out/demo/scenarios
-	$(BIN)/metis-eval scenarios list --suite navtest --root out/demo/scenarios
+	$(BIN)/metis-eval leaderboard configs/demo.toml --out $(DEMO_OUT)
+	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny_10_steps/recordings/mini-00003-cut_in.closed-loop.mcap \
+		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.gif
+	@echo "report: $(DEMO_OUT)/leaderboard.html   animation: $(DEMO_OUT)/mini-00003-cut_in.gif"
 
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
 	$(BIN)/python benchmarks/bench_metrics.py
 	$(BIN)/python benchmarks/bench_env.py
+	$(BIN)/python benchmarks/bench_metis.py
+	$(BIN)/python benchmarks/bench_recording.py
+	$(BIN)/python benchmarks/bench_runs.py
+
+# Rebuilds the shipped Metis checkpoint (agents/metis/default) from scratch: deterministic
+# navtrain scenes, then codec + MoT training. About an hour on 2 cores; not part of CI.
+CHECKPOINT_SCENES ?= 800
+CHECKPOINT_STEPS ?= 5000
+checkpoint: setup
+	$(BIN)/metis-eval scenarios generate --suite navtrain --num $(CHECKPOINT_SCENES) --workers 2
+	$(BIN)/metis-eval train --preset tiny --suite navtrain --mask asymmetric --steps $(CHECKPOINT_STEPS) \
+		--seed 0 --workers 2 --threads 2 --out agents/metis/default
 
 lint: setup
 	$(BIN)/ruff check .

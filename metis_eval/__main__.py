@@ -2,4 +2,5 @@
 
 from metis_eval.cli import main
 
-main()
+if __name__ == "__main__":  # spawned worker processes import this module too; they must not run the CLI
+    main()

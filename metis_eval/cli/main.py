@@ -16,7 +16,7 @@ import os
 import typer
 
 from metis_eval import __version__
-from metis_eval.cli import replay_cmd, scenarios_cmd, train_cmd
+from metis_eval.cli import leaderboard_cmd, replay_cmd, scenarios_cmd, score_cmd, train_cmd
 
 app = typer.Typer(
     name="metis-eval",
@@ -27,7 +27,10 @@ app = typer.Typer(
 )
 app.add_typer(scenarios_cmd.app, name="scenarios")
 app.command("train")(train_cmd.train)
+app.command("score")(score_cmd.score)
+app.command("verify")(score_cmd.verify)
 app.command("replay")(replay_cmd.replay)
+app.command("leaderboard")(leaderboard_cmd.leaderboard)
 
 
 @app.command()

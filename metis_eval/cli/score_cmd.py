@@ -1,0 +1,164 @@
+"""``metis-eval score`` and ``metis-eval verify``."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from metis_eval.rollout import HEADLINE
+from metis_eval.runs.config import Execution, ScoreConfig, default_run_dir, parse_option
+
+console = Console(stderr=True, soft_wrap=True)
+
+
+def _stdout() -> Console:
+    return Console(width=None if sys.stdout.isatty() else 160)
+
+
+def score(
+    agent: Annotated[str, typer.Option(help="Agent: a registry name (metis, pdm_closed, ...) or file.py:Class.")],
+    suite: Annotated[str, typer.Option(help="Suite: mini, navtest, navhard, ...")] = "mini",
+    checkpoint: Annotated[Path | None, typer.Option(help="Checkpoint directory (learned agents).")] = None,
+    agent_option: Annotated[
+        list[str] | None, typer.Option("--agent-option", "-o", help="Agent option KEY=VALUE (repeatable).")
+    ] = None,
+    mode: Annotated[str, typer.Option(help="pseudo (NAVSIM one-shot) or closed-loop.")] = "closed-loop",
+    traffic: Annotated[str, typer.Option(help="log (replay) or reactive (IDM).")] = "log",
+    out: Annotated[Path | None, typer.Option(help="Run directory (default: runs/<agent>-<suite>-<mode>).")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes (or Ray actors).")] = 1,
+    batch_size: Annotated[int, typer.Option(min=1, help="Scenes per worker stepped in lockstep.")] = 8,
+    backend: Annotated[str, typer.Option(help="local or ray.")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a private local Ray).")] = None,
+    num_scenes: Annotated[int | None, typer.Option(min=1, help="Score only the first N scenes.")] = None,
+    record: Annotated[bool, typer.Option(help="Write an MCAP recording per scene.")] = True,
+    step_timeout: Annotated[float, typer.Option(help="Seconds per planning call before its scenes time out.")] = 600.0,
+    threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
+    root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,
+    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+) -> None:
+    """Score an agent on every scene of a suite; rerun the same command to resume."""
+    if format not in ("table", "json"):
+        raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
+    try:
+        options = tuple(sorted(parse_option(o) for o in agent_option or ()))
+        config = ScoreConfig(
+            agent=agent,
+            suite=suite,
+            mode=mode,
+            traffic=traffic,
+            checkpoint=str(checkpoint) if checkpoint is not None else None,
+            agent_options=options,
+            root=str(root) if root is not None else None,
+            num_scenes=num_scenes,
+            record=record,
+            step_timeout=step_timeout,
+        )
+        execution = Execution(workers=workers, batch_size=batch_size, backend=backend, address=address, threads=threads)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    result = execute(config, execution, out or default_run_dir(config))
+    if format == "json":
+        typer.echo(json.dumps(headline(result.summary, result), indent=1))
+    else:
+        print_summary(result.summary, f"{agent} on {suite} ({mode}, {traffic} traffic)", result)
+    raise typer.Exit(0)
+
+
+def execute(config: ScoreConfig, execution: Execution, run_dir: Path):
+    """Run with a progress bar (scenes/s and ETA); errors before the first scene exit with code 2."""
+    from metis_eval.runs.execute import run
+
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    start = time.perf_counter()
+    with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
+        task = bar.add_task(f"{config.agent} {config.suite} {config.mode}", total=None, rate="")
+        first: list[int] = []
+
+        def progress(done: int, total: int) -> None:
+            first.append(done) if not first else None
+            elapsed = time.perf_counter() - start
+            rate = (done - first[0]) / elapsed if elapsed > 0 else 0.0
+            bar.update(task, completed=done, total=total, rate=f"{rate:.2f} scenes/s")
+
+        try:
+            result = run(config, execution, run_dir, progress=progress)
+        except (ValueError, KeyError, FileNotFoundError, RuntimeError) as err:
+            console.print(f"[red]error:[/] {err}")
+            raise typer.Exit(2) from None
+    if result.skipped:
+        console.print(f"resumed: {result.skipped} scenes were already in {run_dir}")
+    console.print(f"rows and recordings in {run_dir}")
+    return result
+
+
+def headline(summary: dict[str, Any], result=None) -> dict[str, Any]:
+    """The JSON output: fractions in [0, 1]."""
+    out = {k: summary[k] for k in ("epdms", "pdms", "coverage", "num_scenes", "outcomes", "subscores")}
+    out |= {k: summary[k] for k in ("stages", "by_type", "failed")}
+    if result is not None:
+        out |= {"run_dir": str(result.run_dir), "config_hash": result.config_hash, "resumed_scenes": result.skipped}
+    return out
+
+
+def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
+    """Headline, per-stage and per-type tables (values x 100)."""
+    out = _stdout()
+    pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
+    coverage = f"{round(summary['coverage'] * summary['num_scenes'])}/{summary['num_scenes']}"
+    table = Table("EPDMS", "PDMS", "coverage", *[k.upper() for k in HEADLINE], title=title)
+    table.add_row(
+        pct(summary["epdms"]), pct(summary["pdms"]), coverage, *[pct(summary["subscores"][k]) for k in HEADLINE]
+    )
+    out.print(table)
+    stages = Table("stage", "EPDMS (scored scenes)", title="per stage")
+    for stage, value in summary["stages"].items():
+        stages.add_row(stage, pct(value))
+    types = Table("scenario type", "scenes", "EPDMS", title="per scenario type")
+    for kind, row in summary["by_type"].items():
+        types.add_row(kind, str(row["num_scenes"]), pct(row["epdms"]))
+    out.print(stages, types)
+    outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items() if v)
+    out.print(f"outcomes: {outcomes}   (a scene that did not score counts as 0)")
+    for row in summary["failed"]:
+        out.print(f"  [red]{row['outcome']}[/] {row['scene_id']}: {row['error']}")
+
+
+def verify(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory (holds results.sqlite).")],
+    rescore: Annotated[bool, typer.Option(help="Also re-score every row's MCAP recording.")] = False,
+    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+) -> None:
+    """Check a run: row digests, the headline recomputed from the rows, and (--rescore) the MCAPs."""
+    from metis_eval.runs.verify import verify_run
+
+    if not (run_dir / "results.sqlite").exists():
+        console.print(f"[red]error:[/] {run_dir}: no results.sqlite (not a run directory)")
+        raise typer.Exit(2)
+    report = verify_run(run_dir, rescore=rescore)
+    if format == "json":
+        typer.echo(json.dumps(report, indent=1))
+    else:
+        out = _stdout()
+        for run in report["runs"]:
+            state = "[green]ok[/]" if run["ok"] else "[red]FAILED[/]"
+            out.print(
+                f"{state} {run['config_hash'][:12]} {run['agent']} {run['suite']} {run['mode']}: {run['checked']}"
+            )
+            for problem in run["problems"]:
+                out.print(f"  [red]{problem}[/]")
+    raise typer.Exit(0 if report["ok"] else 1)

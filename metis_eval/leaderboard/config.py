@@ -1,0 +1,169 @@
+"""Leaderboard configs: entries x suites x modes, parsed from TOML as data (``tomllib``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from metis_eval.runs.config import Execution, ScoreConfig
+
+_TOP = {"name", "out", "suites", "modes", "traffic", "num_scenes", "root", "record", "execution", "entries"}
+_ENTRY = {"name", "agent", "checkpoint", "options", "note"}
+_EXECUTION = {"workers", "batch_size", "backend", "address", "threads"}
+
+
+class LeaderboardConfigError(ValueError):
+    """A leaderboard config that cannot be used; names the file and the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One row of the table.
+
+    Attributes:
+        name: Display name (also its directory name, sanitised).
+        agent: Registry name or ``file.py:Class``.
+        checkpoint: Checkpoint directory, relative to the config file (or absolute).
+        options: Agent options.
+        note: Free text shown under the table.
+    """
+
+    name: str
+    agent: str
+    checkpoint: str | None = None
+    options: tuple[tuple[str, Any], ...] = ()
+    note: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class Leaderboard:
+    """A parsed leaderboard config.
+
+    Attributes:
+        name: Title.
+        out: Output directory.
+        suites: Suites to score on.
+        modes: ``pseudo`` and/or ``closed-loop``.
+        traffic: ``log`` or ``reactive``.
+        num_scenes: First N scenes of each suite (None: all).
+        root: Where suites live.
+        record: Write MCAPs.
+        entries: The rows.
+        execution: Workers, batch size, backend.
+    """
+
+    name: str
+    out: Path
+    suites: tuple[str, ...]
+    modes: tuple[str, ...]
+    traffic: str
+    num_scenes: int | None
+    root: str | None
+    record: bool
+    entries: tuple[Entry, ...]
+    execution: Execution
+
+    def cells(self) -> list[tuple[Entry, str, str, ScoreConfig]]:
+        """(entry, suite, mode, config) for every cell, entries first."""
+        out = []
+        for entry in self.entries:
+            for suite in self.suites:
+                for mode in self.modes:
+                    config = ScoreConfig(
+                        agent=entry.agent,
+                        suite=suite,
+                        mode=mode,
+                        traffic=self.traffic,
+                        checkpoint=entry.checkpoint,
+                        agent_options=entry.options,
+                        root=self.root,
+                        num_scenes=self.num_scenes,
+                        record=self.record,
+                    )
+                    out.append((entry, suite, mode, config))
+        return out
+
+
+def _unknown(path: Path, where: str, found: set[str], allowed: set[str]) -> None:
+    for key in sorted(found - allowed):
+        close = difflib.get_close_matches(key, sorted(allowed), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else f"; expected one of {sorted(allowed)}"
+        raise LeaderboardConfigError(f"{path}: {where}: unknown field {key!r}{hint}")
+
+
+def _typed(path: Path, where: str, value: Any, kind: type | tuple[type, ...], expected: str) -> Any:
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is int):
+        raise LeaderboardConfigError(f"{path}: {where}: expected {expected}, found {value!r}")
+    return value
+
+
+def _entry(path: Path, index: int, data: Any) -> Entry:
+    where = f"entries[{index}]"
+    _typed(path, where, data, dict, "a table")
+    _unknown(path, where, set(data), _ENTRY)
+    for key in ("name", "agent"):
+        if key not in data:
+            raise LeaderboardConfigError(f"{path}: {where}: missing field {key!r}")
+    name = _typed(path, f"{where}.name", data["name"], str, "a string")
+    agent = _typed(path, f"{where}.agent", data["agent"], str, "a string")
+    checkpoint = data.get("checkpoint")
+    if checkpoint is not None:
+        checkpoint = _typed(path, f"{where}.checkpoint", checkpoint, str, "a path string")
+        checkpoint = str((path.parent / checkpoint) if not os.path.isabs(checkpoint) else Path(checkpoint))
+    options = _typed(path, f"{where}.options", data.get("options", {}), dict, "a table of agent options")
+    note = _typed(path, f"{where}.note", data.get("note", ""), str, "a string")
+    return Entry(name, agent, checkpoint, tuple(sorted(options.items())), note)
+
+
+def load_leaderboard(path: str | os.PathLike) -> Leaderboard:
+    """Read and check a leaderboard TOML file.
+
+    Raises:
+        LeaderboardConfigError: Naming the file, the field, what was expected and what was found.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise LeaderboardConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise LeaderboardConfigError(f"{path}: not valid TOML ({err})") from None
+    _unknown(path, "top level", set(data), _TOP)
+    entries = data.get("entries")
+    if not isinstance(entries, list) or not entries:
+        raise LeaderboardConfigError(f"{path}: entries: expected at least one [[entries]] table, found {entries!r}")
+    parsed = tuple(_entry(path, i, e) for i, e in enumerate(entries))
+    names = [e.name for e in parsed]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise LeaderboardConfigError(f"{path}: entries: names must be unique, found {duplicates} more than once")
+    execution = _typed(path, "execution", data.get("execution", {}), dict, "a table")
+    _unknown(path, "execution", set(execution), _EXECUTION)
+    suites = _typed(path, "suites", data.get("suites", ["mini"]), list, "a list of suite names")
+    modes = _typed(path, "modes", data.get("modes", ["pseudo", "closed-loop"]), list, "a list of modes")
+    for mode in modes:
+        if mode not in ("pseudo", "closed-loop"):
+            raise LeaderboardConfigError(f"{path}: modes: expected 'pseudo' or 'closed-loop', found {mode!r}")
+    name = _typed(path, "name", data.get("name", path.stem), str, "a string")
+    out = Path(data["out"]) if "out" in data else Path("runs") / "leaderboards" / path.stem
+    try:
+        board = Leaderboard(
+            name=name,
+            out=out,
+            suites=tuple(suites),
+            modes=tuple(modes),
+            traffic=data.get("traffic", "log"),
+            num_scenes=data.get("num_scenes"),
+            root=data.get("root"),
+            record=bool(data.get("record", True)),
+            entries=parsed,
+            execution=Execution(**execution),
+        )
+        board.cells()  # validates every cell's config
+    except (ValueError, TypeError) as err:
+        raise LeaderboardConfigError(f"{path}: {err}") from None
+    return board

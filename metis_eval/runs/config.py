@@ -1,0 +1,163 @@
+"""What a scoring run is: the agent, its options, the suite and the mode (a hashable config)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from metis_eval import __version__
+from metis_eval.env.config import MODES, TRAFFIC
+
+BACKENDS = ("local", "ray")
+
+
+def parse_option(text: str) -> tuple[str, Any]:
+    """``key=value`` -> (key, value) with ints, floats, booleans and ``none`` understood.
+
+    Raises:
+        ValueError: If there is no ``=`` or the key is empty.
+    """
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"agent option {text!r}: expected KEY=VALUE")
+    lowered = raw.strip().lower()
+    if lowered in ("true", "false"):
+        return key.strip(), lowered == "true"
+    if lowered in ("none", "null"):
+        return key.strip(), None
+    for kind in (int, float):
+        try:
+            return key.strip(), kind(raw)
+        except ValueError:
+            pass
+    return key.strip(), raw
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoreConfig:
+    """One agent on one suite in one mode.
+
+    Attributes:
+        agent: Registry name or ``file.py:Class``.
+        checkpoint: Checkpoint directory for learned agents (passed as ``checkpoint=``).
+        agent_options: Keyword options for the agent.
+        suite: Suite name.
+        root: Where suites live (default: the usual lookup).
+        mode: ``pseudo`` or ``closed-loop``.
+        traffic: ``log`` or ``reactive``.
+        human_filter: ``post_fix``, ``pre_fix`` or ``off``.
+        num_scenes: Score only the first N scenes of the suite (None: all).
+        record: Write an MCAP per scene.
+        camera_every: Camera frame every N plans in recordings.
+        step_timeout: Seconds an agent may take for one planning call before its scenes time out.
+    """
+
+    agent: str
+    suite: str = "mini"
+    mode: str = "closed-loop"
+    traffic: str = "log"
+    checkpoint: str | None = None
+    agent_options: tuple[tuple[str, Any], ...] = ()
+    root: str | None = None
+    human_filter: str = "post_fix"
+    num_scenes: int | None = None
+    record: bool = True
+    camera_every: int = 1
+    step_timeout: float = 600.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, found {self.mode!r}")
+        if self.traffic not in TRAFFIC:
+            raise ValueError(f"traffic: expected one of {TRAFFIC}, found {self.traffic!r}")
+        if self.num_scenes is not None and self.num_scenes < 1:
+            raise ValueError(f"num_scenes: expected at least 1, found {self.num_scenes}")
+        if not self.step_timeout > 0:
+            raise ValueError(f"step_timeout: expected seconds > 0, found {self.step_timeout}")
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """Keyword arguments for ``make_agent`` (checkpoint included)."""
+        out = dict(self.agent_options)
+        if self.checkpoint is not None:
+            out["checkpoint"] = self.checkpoint
+        return out
+
+    def identity(self, checkpoint_sha256: str) -> dict[str, Any]:
+        """What determines the scores (workers, batch size and backend do not)."""
+        return {
+            "agent": self.agent,
+            "agent_options": {k: v for k, v in sorted(self.agent_options)},
+            "checkpoint_sha256": checkpoint_sha256,
+            "suite": self.suite,
+            "mode": self.mode,
+            "traffic": self.traffic,
+            "human_filter": self.human_filter,
+            "evaluator_version": __version__,
+        }
+
+    def config_hash(self, checkpoint_sha256: str) -> str:
+        """sha256 of :meth:`identity` (rows of the results store are keyed by it)."""
+        text = json.dumps(self.identity(checkpoint_sha256), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON data."""
+        data = dataclasses.asdict(self)
+        data["agent_options"] = dict(self.agent_options)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ScoreConfig:
+        """From :meth:`to_dict`'s output."""
+        data = dict(data)
+        data["agent_options"] = tuple(sorted(dict(data.get("agent_options", {})).items()))
+        return cls(**data)
+
+
+@dataclasses.dataclass(frozen=True)
+class Execution:
+    """How a run executes (never changes its scores).
+
+    Attributes:
+        workers: Processes (local) or actors (Ray).
+        batch_size: Scenes stepped in lockstep per worker (one ``act_batch`` per step).
+        backend: ``local`` or ``ray``.
+        address: Ray cluster address (None: start a local Ray).
+        threads: torch/BLAS threads per worker.
+        isolate: Run scenes in worker processes even with one worker, so an agent that crashes
+            its process costs only its scenes (the CLI always isolates). False runs in the
+            calling process: faster to start, but a crash takes the caller with it.
+    """
+
+    workers: int = 1
+    batch_size: int = 8
+    backend: str = "local"
+    address: str | None = None
+    threads: int = 1
+    isolate: bool = True
+
+    def __post_init__(self) -> None:
+        if self.workers < 1 or self.batch_size < 1 or self.threads < 1:
+            raise ValueError(
+                f"workers, batch_size and threads must be at least 1, found {self.workers}, "
+                f"{self.batch_size}, {self.threads}"
+            )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, found {self.backend!r}")
+
+
+def checkpoint_digest(config: ScoreConfig, agent) -> str:
+    """The agent's weights sha256 ('' for agents without weights)."""
+    digest = getattr(agent, "checkpoint_sha256", "") or ""
+    return str(digest)
+
+
+def default_run_dir(config: ScoreConfig) -> Path:
+    """``runs/<agent>-<suite>-<mode>`` with a file-safe agent name."""
+    from metis_eval.recording.recorder import safe_name
+
+    return Path("runs") / safe_name(f"{Path(config.agent).stem}-{config.suite}-{config.mode}")

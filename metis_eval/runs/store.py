@@ -1,0 +1,189 @@
+"""The results store: one SQLite database (WAL) per run directory, one row per finished scene.
+
+A row is committed the moment its scene's result reaches the writer, so a run killed at any
+point keeps every finished scene and a rerun skips them. Each row carries the sha256 of its own
+content, so ``metis-eval verify`` notices a row edited by hand.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+SCHEMA_VERSION = 1
+DB_NAME = "results.sqlite"
+
+_COLUMNS = (
+    "config_hash",
+    "scene_id",
+    "scenario_type",
+    "scenario_hash",
+    "checkpoint_sha256",
+    "agent",
+    "suite",
+    "mode",
+    "traffic",
+    "outcome",
+    "error",
+    "epdms",
+    "pdms",
+    "subscores",
+    "stages",
+    "recording",
+    "attempts",
+    "wall_s",
+    "row_sha256",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneRow:
+    """One scene's result as stored.
+
+    Attributes:
+        config_hash: The run config's hash (``ScoreConfig.config_hash``).
+        scene_id: Scene id.
+        scenario_type: Its type tag.
+        scenario_hash: Content hash of the scene that was driven ('' if it could not be read).
+        checkpoint_sha256: Weights digest ('' for agents without weights).
+        agent, suite, mode, traffic: What ran.
+        outcome: Typed outcome (``scored`` or a failure kind).
+        error: The failure message ('' when scored).
+        epdms, pdms: Scene scores (0 unless scored).
+        subscores: Headline sub-scores (stage 1).
+        stages: Per-stage ``{"stage", "epdms", "pdms", "subscores"}``.
+        recording: The MCAP file relative to the run directory ('' if none).
+        attempts: How many times the scene was started (a crashed worker's scene is retried once).
+        wall_s: Seconds the scene took (not part of the digest: it is wall clock).
+    """
+
+    config_hash: str
+    scene_id: str
+    scenario_type: str
+    scenario_hash: str
+    checkpoint_sha256: str
+    agent: str
+    suite: str
+    mode: str
+    traffic: str
+    outcome: str
+    error: str
+    epdms: float
+    pdms: float
+    subscores: dict[str, float]
+    stages: tuple[dict[str, Any], ...]
+    recording: str
+    attempts: int
+    wall_s: float
+
+    def digest(self) -> str:
+        """sha256 of everything but the wall time."""
+        data = dataclasses.asdict(self)
+        data.pop("wall_s")
+        data["stages"] = list(self.stages)
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=True)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+class TamperedRowError(ValueError):
+    """A stored row's content does not match its digest."""
+
+
+class ResultStore:
+    """Rows of one run directory.
+
+    Args:
+        run_dir: The run directory (created if missing).
+        timeout_s: How long to wait for another writer's lock.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, timeout_s: float = 60.0) -> None:
+        self.path = Path(run_dir) / DB_NAME
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a killed process
+        self._create()
+
+    def _create(self) -> None:
+        columns = ", ".join(
+            f"{c} {'REAL' if c in ('epdms', 'pdms', 'wall_s') else 'INTEGER' if c == 'attempts' else 'TEXT'} NOT NULL"
+            for c in _COLUMNS
+        )
+        self._db.execute(f"CREATE TABLE IF NOT EXISTS scenes ({columns}, PRIMARY KEY (config_hash, scene_id))")
+        self._db.execute("CREATE TABLE IF NOT EXISTS runs (config_hash TEXT PRIMARY KEY, config TEXT NOT NULL)")
+        self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+        self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        found = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
+        if found != str(SCHEMA_VERSION):
+            raise ValueError(f"{self.path}: results schema version {found}, this metis-eval reads {SCHEMA_VERSION}")
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._db.close()
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def register(self, config_hash: str, config: dict[str, Any]) -> None:
+        """Remember a run config (idempotent)."""
+        self._db.execute("INSERT OR IGNORE INTO runs VALUES (?, ?)", (config_hash, json.dumps(config, sort_keys=True)))
+
+    def configs(self) -> dict[str, dict[str, Any]]:
+        """Config hash -> config of every run in the store."""
+        return {h: json.loads(c) for h, c in self._db.execute("SELECT config_hash, config FROM runs ORDER BY rowid")}
+
+    def put(self, row: SceneRow) -> bool:
+        """Commit a row; False if the scene already has one (it is never counted twice)."""
+        values = [_encode(getattr(row, c)) for c in _COLUMNS[:-1]] + [row.digest()]
+        cursor = self._db.execute(
+            f"INSERT OR IGNORE INTO scenes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})", values
+        )
+        return cursor.rowcount == 1
+
+    def finished(self, config_hash: str) -> set[str]:
+        """Scene ids that already have a row."""
+        rows = self._db.execute("SELECT scene_id FROM scenes WHERE config_hash = ?", (config_hash,))
+        return {r[0] for r in rows}
+
+    def rows(self, config_hash: str, *, check: bool = True) -> list[SceneRow]:
+        """A run's rows in scene-id order.
+
+        Raises:
+            TamperedRowError: With ``check``, if a row's content does not match its digest.
+        """
+        cursor = self._db.execute(
+            f"SELECT {', '.join(_COLUMNS)} FROM scenes WHERE config_hash = ? ORDER BY scene_id", (config_hash,)
+        )
+        out = []
+        for values in cursor:
+            data = dict(zip(_COLUMNS, values, strict=True))
+            stored = data.pop("row_sha256")
+            row = SceneRow(
+                **{
+                    **data,
+                    "subscores": json.loads(data["subscores"]),
+                    "stages": tuple(json.loads(data["stages"])),
+                }
+            )
+            if check and row.digest() != stored:
+                raise TamperedRowError(
+                    f"{self.path}: row {row.scene_id} (config {config_hash[:12]}) does not match its digest: "
+                    "it was changed after it was written"
+                )
+            out.append(row)
+        return out
+
+
+def _encode(value: Any) -> Any:
+    if isinstance(value, dict | tuple | list):
+        return json.dumps(list(value) if isinstance(value, tuple) else value, sort_keys=True)
+    return value
