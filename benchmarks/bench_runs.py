@@ -17,6 +17,7 @@ import time
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 from metis_eval.runs import Execution, ScoreConfig, run
+from metis_eval.runs.config import parse_option
 
 
 def main() -> None:
@@ -26,9 +27,13 @@ def main() -> None:
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 24])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--mode", default="closed-loop")
+    parser.add_argument("-o", "--agent-option", action="append", default=[], help="KEY=VALUE")
     args = parser.parse_args()
-    config = ScoreConfig(agent=args.agent, suite="mini", mode=args.mode, num_scenes=args.num, record=False)
-    print(f"# {args.agent} on the first {args.num} mini scenes, {args.mode}, no recordings")
+    options = tuple(sorted(parse_option(o) for o in args.agent_option))
+    config = ScoreConfig(
+        agent=args.agent, suite="mini", mode=args.mode, num_scenes=args.num, record=False, agent_options=options
+    )
+    print(f"# {args.agent} {dict(options)} on the first {args.num} mini scenes, {args.mode}, no recordings")
     print("| workers | batch | wall s | scenes/s | vs batch 1, same workers |")
     print("|---|---|---|---|---|")
     for workers in args.workers:

@@ -1,0 +1,133 @@
+"""kill -9 at seeded random points and resume; identical scores and MCAP payloads across runs and layouts."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from metis_eval.runs import Execution, ScoreConfig, run
+from scenarios.mcap_util import read_all_strict
+
+SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "5", "--batch-size", "1"]
+BOARD = """
+name = "kill test"
+suites = ["mini"]
+modes = ["pseudo", "closed-loop"]
+num_scenes = 3
+[execution]
+workers = 1
+batch_size = 1
+[[entries]]
+name = "CV"
+agent = "constant_velocity"
+[[entries]]
+name = "Human"
+agent = "human"
+"""
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "metis_eval", *args]
+
+
+def _table(run_dir: Path) -> list[tuple]:
+    with sqlite3.connect(run_dir / "results.sqlite") as db:
+        return db.execute(
+            "SELECT config_hash, scene_id, outcome, epdms, pdms, subscores, stages, row_sha256 FROM scenes "
+            "ORDER BY config_hash, scene_id"
+        ).fetchall()
+
+
+def _kill_at(command: list[str], delay: float) -> None:
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    time.sleep(delay)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole")
+    subprocess.run(_cli(*SCORE, "--out", str(out / "score")), check=True, capture_output=True, timeout=600)
+    board = out / "board.toml"
+    board.write_text(BOARD)
+    subprocess.run(
+        _cli("leaderboard", str(board), "--out", str(out / "board")), check=True, capture_output=True, timeout=600
+    )
+    return out
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
+    delay = random.Random(trial).uniform(2.0, 14.0)  # seeded: start-up, mid-scene, between scenes
+    out = tmp_path / "score"
+    _kill_at(_cli(*SCORE, "--out", str(out)), delay)
+    finished = subprocess.run(_cli(*SCORE, "--out", str(out), "--format", "json"), capture_output=True, timeout=600)
+    assert finished.returncode == 0, finished.stderr.decode()[-2000:]
+    rows = _table(out)
+    assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
+    assert len(rows) == 5
+    whole = json.loads(next((uninterrupted / "score").glob("summary-*.json")).read_text())["summary"]
+    assert json.loads(finished.stdout)["epdms"] == whole["epdms"]
+    assert not list((out / "recordings").glob("*.part")), "a resumed run finishes every recording"
+
+
+@pytest.mark.parametrize("trial", range(2))
+def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
+    board = tmp_path / "board.toml"
+    board.write_text(BOARD)
+    out = tmp_path / "board"
+    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), random.Random(100 + trial).uniform(4.0, 25.0))
+    subprocess.run(_cli("leaderboard", str(board), "--out", str(out)), check=True, capture_output=True, timeout=600)
+    for entry in ("CV", "Human"):
+        assert _table(out / entry) == _table(uninterrupted / "board" / entry)
+    assert (out / "leaderboard.md").read_text() == (uninterrupted / "board" / "leaderboard.md").read_text()
+
+
+def _payloads(run_dir: Path) -> dict[str, list]:
+    """Every recording's messages, wall-clock fields removed."""
+    out = {}
+    for path in sorted((run_dir / "recordings").glob("*.mcap")):
+        _, messages = read_all_strict(path)
+        items = []
+        for m in messages:
+            data = m.data
+            if m.topic in ("/rollout/header", "/rollout/result"):
+                obj = json.loads(data)
+                obj.pop("started_at", None), obj.pop("wall_s", None)
+                data = json.dumps(obj, sort_keys=True).encode()
+            items.append((m.topic, m.log_time, data))
+        out[path.name] = items
+    return out
+
+
+@pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
+def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent):
+    options = (("steps", 2),) if agent == "metis" else ()
+    config = ScoreConfig(agent=agent, suite="mini", num_scenes=3, traffic="reactive", agent_options=options)
+    layouts = {
+        "in-process, batch 1": Execution(isolate=False, batch_size=1),
+        "1 worker, batch 3": Execution(workers=1, batch_size=3),
+        "2 workers, batch 2": Execution(workers=2, batch_size=2),
+        "repeat of 2 workers, batch 2": Execution(workers=2, batch_size=2),
+    }
+    pytest.importorskip("ray")
+    layouts["ray, 2 actors, batch 1"] = Execution(workers=2, batch_size=1, backend="ray")
+    results = {name: run(config, execution, tmp_path / str(i)) for i, (name, execution) in enumerate(layouts.items())}
+    reference_name, reference = next(iter(results.items()))
+    rows = [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in reference.rows]
+    payload = _payloads(reference.run_dir)
+    assert len(payload) == 3
+    for name, result in results.items():
+        assert [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in result.rows] == rows, name
+        assert _payloads(result.run_dir) == payload, f"{name} vs {reference_name}"
