@@ -26,6 +26,7 @@ from metis_eval.recording import McapRecorder, read_recording, rescore
 from metis_eval.rollout import RolloutOptions, run_scenes
 from scenarios.mcap_util import McapFileError, read_all_strict
 from scenarios.suites import load_suite
+from tests.fixtures.recordings import payloads
 
 SCENES = ("mini-00003-cut_in", "mini-00006-unprotected_left_turn")
 
@@ -86,21 +87,7 @@ def test_round_trip_of_a_closed_loop_recording(closed_loop, mini):
 
 def test_recording_is_deterministic_apart_from_wall_clock_fields(tmp_path, closed_loop, mini):
     again, _, _ = record(tmp_path, make_agent("constant_velocity"), [mini[SCENES[0]]], "closed-loop")
-    _, first = read_all_strict(closed_loop[0])
-    _, second = read_all_strict(again[0])
-
-    def payload(messages):
-        out = []
-        for m in messages:
-            data = m.data
-            if m.topic in ("/rollout/header", "/rollout/result"):
-                obj = json.loads(data)
-                obj.pop("started_at", None), obj.pop("wall_s", None)
-                data = json.dumps(obj).encode()
-            out.append((m.topic, m.log_time, data))
-        return out
-
-    assert payload(first) == payload(second)
+    assert payloads(closed_loop[0]) == payloads(again[0])
 
 
 @pytest.mark.parametrize("mode", ["pseudo", "closed-loop"])

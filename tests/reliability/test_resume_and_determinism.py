@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from metis_eval.runs import Execution, ScoreConfig, run
-from scenarios.mcap_util import read_all_strict
+from tests.fixtures.recordings import payloads
 
 SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "5", "--batch-size", "1"]
 BOARD = """
@@ -96,19 +96,7 @@ def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
 
 def _payloads(run_dir: Path) -> dict[str, list]:
     """Every recording's messages, wall-clock fields removed."""
-    out = {}
-    for path in sorted((run_dir / "recordings").glob("*.mcap")):
-        _, messages = read_all_strict(path)
-        items = []
-        for m in messages:
-            data = m.data
-            if m.topic in ("/rollout/header", "/rollout/result"):
-                obj = json.loads(data)
-                obj.pop("started_at", None), obj.pop("wall_s", None)
-                data = json.dumps(obj, sort_keys=True).encode()
-            items.append((m.topic, m.log_time, data))
-        out[path.name] = items
-    return out
+    return {path.name: payloads(path) for path in sorted((run_dir / "recordings").glob("*.mcap"))}
 
 
 @pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
