@@ -41,7 +41,7 @@ def train(
     from agents.metis.config import preset as get_preset
     from agents.metis.train import TrainOptions
     from agents.metis.train import train as run_training
-    from metis_eval.training.data import DataSpec, load_or_build
+    from metis_eval.training.data import DataSpec
 
     try:
         config = get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
@@ -55,16 +55,8 @@ def train(
         steps=steps, batch_size=batch_size, lr=lr, codec_steps=codec_steps, save_every=save_every, seed=seed
     )
     out = out or Path("out") / f"metis-{preset}-{mask}"
-    loaded = _load(suite, root)
     spec = DataSpec(image_height=config.image_height, image_width=config.image_width, seed=seed)
-    count = min(num_scenes or len(loaded.scene_ids), len(loaded.scene_ids))
-    with _bar() as bar:
-        task = bar.add_task(f"rendering {suite} clips", total=count, info="")
-        data, key = load_or_build(
-            loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
-        )
-        bar.update(task, completed=count)
-    console.print(f"{len(data)} samples from {count} scenes (cache key {key})")
+    data, key = _training_data(suite, root, spec, cache_dir, num_scenes, workers)
     metadata = {
         "suite": suite,
         "data_key": key,
@@ -89,6 +81,22 @@ def train(
         f"[green]saved[/] {out} in {meta['wall_time_s']:.0f} s: loss {meta['final_loss']:.4f} "
         f"(action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
     )
+
+
+def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int):
+    """Build (or load from the cache) the training clips for a ``DataSpec``, with a progress bar."""
+    from metis_eval.training.data import load_or_build
+
+    loaded = _load(suite, root)
+    count = min(num_scenes or len(loaded.scene_ids), len(loaded.scene_ids))
+    with _bar() as bar:
+        task = bar.add_task(f"rendering {suite} clips", total=count, info="")
+        data, key = load_or_build(
+            loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
+        )
+        bar.update(task, completed=count)
+    console.print(f"{len(data)} samples from {count} scenes (cache key {key})")
+    return data, key
 
 
 def _bar() -> Progress:
