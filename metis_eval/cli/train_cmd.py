@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -15,6 +14,7 @@ from metis_eval.cli.scenarios_cmd import _load, console
 
 
 def train(
+    ctx: typer.Context,
     preset: Annotated[str, typer.Option(help="Model preset: tiny (CPU) or paper (6B).")] = "tiny",
     suite: Annotated[
         str, typer.Option(help="Training suite (generate it first with `scenarios generate`).")
@@ -61,7 +61,7 @@ def train(
         "suite": suite,
         "data_key": key,
         "data_spec": {k: str(v) for k, v in dataclasses.asdict(spec).items()},
-        "command": shlex.join(["metis-eval", *sys.argv[1:]]),
+        "command": _command_line(ctx),
     }
     with _bar() as bar:
         tasks = {}
@@ -81,6 +81,24 @@ def train(
         f"[green]saved[/] {out} in {meta['wall_time_s']:.0f} s: loss {meta['final_loss']:.4f} "
         f"(action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
     )
+
+
+def _command_line(ctx: typer.Context) -> str:
+    """The command as typed (the options given on the command line), from the CLI's context.
+
+    Not ``sys.argv``: under a test runner or ``python -m`` that is someone else's command line.
+    """
+    parts = ["metis-eval", ctx.info_name or "train"]
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name)
+        if source is None or source.name != "COMMANDLINE":
+            continue
+        value = ctx.params[param.name]
+        if isinstance(value, bool):
+            parts.append(param.opts[0] if value else param.secondary_opts[0])
+        else:
+            parts += [param.opts[0], str(value)]
+    return shlex.join(parts)
 
 
 def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int):

@@ -138,3 +138,21 @@ def test_resumed_training_ends_with_the_same_weights(samples, tmp_path):
     assert (tmp_path / "straight/model.safetensors").read_bytes() == (
         tmp_path / "resumed/model.safetensors"
     ).read_bytes()
+
+
+def test_the_train_command_end_to_end(tmp_path):
+    from typer.testing import CliRunner
+
+    from agents.metis.checkpoint import load_checkpoint
+    from metis_eval.cli.main import app
+
+    out = tmp_path / "ckpt"
+    args = ["train", "--preset", "tiny", "--suite", "mini", "--num-scenes", "2", "--steps", "2", "--codec-steps", "1"]
+    args += ["--batch-size", "4", "--save-every", "0", "--out", str(out), "--cache-dir", str(tmp_path / "cache")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "saved" in result.output and "samples from 2 scenes" in result.output
+    policy = load_checkpoint(out)
+    assert policy.metadata["steps"] == 2 and policy.metadata["suite"] == "mini"
+    command = policy.metadata["command"]
+    assert command.startswith("metis-eval train --preset tiny --suite mini") and "--steps 2" in command, command
