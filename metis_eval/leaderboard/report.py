@@ -140,7 +140,7 @@ def plots(cells: Sequence[dict[str, Any]]) -> list[tuple[str, str]]:
 
     out = []
     for (suite, mode), rows in groups(cells).items():
-        fig, axes = plt.subplots(1, 3, figsize=(15, 3.8), gridspec_kw={"width_ratios": [1, 2, 2]})
+        fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1, 2, 2]}, layout="constrained")
         names = [_label(c) for c in rows]
         epdms = np.array([100 * c["summary"]["epdms"] for c in rows])
         ci = np.array([[100 * c["ci"][0], 100 * c["ci"][1]] for c in rows])
@@ -153,7 +153,7 @@ def plots(cells: Sequence[dict[str, Any]]) -> list[tuple[str, str]]:
             axes[1].bar(np.arange(len(HEADLINE)) + i * width, values, width, label=names[i])
         axes[1].set_xticks(np.arange(len(HEADLINE)) + 0.4 - width / 2, [k.upper() for k in HEADLINE])
         axes[1].set_ylabel("sub-score (stage 1)")
-        axes[1].legend(fontsize=7, loc="lower left")
+        axes[1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=4)
         kinds = sorted({k for c in rows for k in c["summary"]["by_type"]})
         grid = np.array([[100 * c["summary"]["by_type"].get(k, {}).get("epdms", np.nan) for k in kinds] for c in rows])
         image = axes[2].imshow(grid, aspect="auto", cmap="viridis", vmin=0, vmax=100)
