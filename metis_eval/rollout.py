@@ -464,6 +464,7 @@ def score_terminated(state: core.SimState, options: RolloutOptions | ScoringOpti
         core.agent_frames(state),
         history=state.history,
         plan_states=[p.states for p in state.plans],
+        replan_steps=state.config.replan_steps,
         human=False,
         options=options.scoring if isinstance(options, RolloutOptions) else options,
     )

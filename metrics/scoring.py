@@ -26,7 +26,7 @@ from metrics.aggregate import (
     stage2_weights,
     two_stage,
 )
-from metrics.comfort import extended_comfort
+from metrics.comfort import EC_OVERLAP_SHIFT, extended_comfort
 from metrics.pdm_closed import pdm_closed
 from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
 from metrics.world import (
@@ -338,14 +338,20 @@ class StageScore:
     first_steps: dict[str, int]
 
 
-def plan_pair_ec(plan_states: list[np.ndarray]) -> float | None:
+def plan_pair_ec(plan_states: list[np.ndarray], replan_steps: int = EC_OVERLAP_SHIFT) -> float | None:
     """Mean EC over consecutive plans, each tracked for 4 s from where it was issued.
+
+    Args:
+        plan_states: (41, 11) per plan, in issue order.
+        replan_steps: Ticks between consecutive plans (NAVSIM's pair is 0.5 s apart, 5 ticks);
+            the overlap compared is shifted by exactly that.
 
     Returns None when fewer than two plans exist (EC then drops out of EPDMS).
     """
     if len(plan_states) < 2:
         return None
-    values = [extended_comfort(cur[None], prev[None]).value[0] for prev, cur in itertools.pairwise(plan_states)]
+    pairs = itertools.pairwise(plan_states)
+    values = [extended_comfort(cur[None], prev[None], shift=replan_steps).value[0] for prev, cur in pairs]
     return float(np.mean(values))
 
 
@@ -359,6 +365,7 @@ def score_stage(
     plan_states: list[np.ndarray],
     human: bool,
     options: ScoringOptions = ScoringOptions(),
+    replan_steps: int = EC_OVERLAP_SHIFT,
 ) -> StageScore:
     """Score a closed-loop stage on the states the ego actually drove.
 
@@ -370,6 +377,7 @@ def score_stage(
         history: (14, 11) states before the stage for HC, or None.
         plan_states: Each plan of the stage tracked from its issue state (for EC).
         human: Whether to apply the filter against the logged human (stage 1 of an original scene).
+        replan_steps: Ticks between consecutive plans (EC compares plans this far apart).
     """
     layers = map_layers(scenario.roadmap, scenario.route)
     world = ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_frames), executed[0], history)
@@ -379,7 +387,7 @@ def score_stage(
     raw = _columns(results, 1, V2_METRICS)
     human_cols = _logged_human_stage(scenario, start, options) if human else None
     outcome = human_filter(raw, human_cols, options.human_filter)
-    ec = plan_pair_ec(plan_states)
+    ec = plan_pair_ec(plan_states, replan_steps)
     columns = outcome.columns | {"ec": ec} if ec is not None else dict(outcome.columns)
     scored = (outcome.scored | {"ec": ec}) if ec is not None else outcome.scored | {"ec": None}
     v1 = _columns(results, 1, ("nc", "dac", *V1_METRICS))

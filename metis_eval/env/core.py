@@ -319,6 +319,7 @@ def score(state: SimState, options: ScoringOptions = ScoringOptions()) -> StageS
         plan_states=[p.states for p in state.plans],
         human=human,
         options=options,
+        replan_steps=state.config.replan_steps,
     )
 
 
