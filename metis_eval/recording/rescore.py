@@ -17,7 +17,7 @@ import numpy as np
 from metis_eval.env import core
 from metis_eval.env.config import EnvConfig
 from metis_eval.recording.reader import Recording, StageStart, StepRecord
-from metis_eval.rollout import RolloutOptions, pseudo_result, score_terminated
+from metis_eval.rollout import RolloutOptions, StageResult, pseudo_result, score_terminated
 from metrics.scoring import ScoringOptions, StageScore, score_two_stage, simulate_from
 from metrics.traffic import reactive_policy
 from scenarios.types import STAGE_STEPS
@@ -114,7 +114,7 @@ def _rescore_pseudo(recording: Recording, compare: _Compare) -> tuple[float | No
         compare.value(f"frame {frame.key} pdms", frame.pdms, float(again.pdms))
         compare.scores(f"frame {frame.key} subscores", frame.subscores, again.subscores)
     scene = pseudo_result(recording.scenario, options, scored, 0.0)
-    _compare_result(compare, result, scene.epdms, scene.pdms, scene.stages)
+    _compare_result(compare, result, scene.epdms, scene.pdms, list(scene.stages))
     return scene.epdms, scene.pdms
 
 
@@ -142,7 +142,7 @@ def _rescore_closed_loop(recording: Recording, compare: _Compare) -> tuple[float
         compare.value("number of scored stages", 2, len(stage_scores))
         return None, None
     one, two = stage_scores
-    stages = [(1, one.epdms, one.pdms, one.subscores), (2, two.epdms, two.pdms, two.subscores)]
+    stages = [StageResult(1, one.epdms, one.pdms, one.subscores), StageResult(2, two.epdms, two.pdms, two.subscores)]
     _compare_result(compare, result, one.epdms * two.epdms, one.pdms, stages)
     return one.epdms * two.epdms, one.pdms
 
@@ -219,15 +219,14 @@ def _terminates(state: core.SimState, record: StepRecord) -> bool:
     return any(record.events.get(name) for name in state.config.terminate_on)
 
 
-def _compare_result(compare: _Compare, result: dict[str, Any], epdms: float, pdms: float, stages) -> None:
+def _compare_result(
+    compare: _Compare, result: dict[str, Any], epdms: float, pdms: float, stages: list[StageResult]
+) -> None:
     compare.value("scene epdms", result["epdms"], float(epdms))
     compare.value("scene pdms", result["pdms"], float(pdms))
     recorded = {s["stage"]: s for s in result["stages"]}
     for stage in stages:
-        number, s_epdms, s_pdms, s_subscores = (
-            (stage.stage, stage.epdms, stage.pdms, stage.subscores) if hasattr(stage, "stage") else stage
-        )
-        row = recorded.get(number, {})
-        compare.value(f"stage {number} epdms", row.get("epdms"), float(s_epdms))
-        compare.value(f"stage {number} pdms", row.get("pdms"), float(s_pdms))
-        compare.scores(f"stage {number} subscores", row.get("subscores", {}), s_subscores)
+        row = recorded.get(stage.stage, {})
+        compare.value(f"stage {stage.stage} epdms", row.get("epdms"), float(stage.epdms))
+        compare.value(f"stage {stage.stage} pdms", row.get("pdms"), float(stage.pdms))
+        compare.scores(f"stage {stage.stage} subscores", row.get("subscores", {}), stage.subscores)

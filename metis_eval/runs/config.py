@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -29,10 +30,8 @@ def parse_option(text: str) -> tuple[str, Any]:
     if lowered in ("none", "null"):
         return key.strip(), None
     for kind in (int, float):
-        try:
+        with contextlib.suppress(ValueError):  # not this kind of number: try the next
             return key.strip(), kind(raw)
-        except ValueError:
-            pass
     return key.strip(), raw
 
 
@@ -150,7 +149,7 @@ class Execution:
             raise ValueError(f"backend: expected one of {BACKENDS}, found {self.backend!r}")
 
 
-def checkpoint_digest(config: ScoreConfig, agent) -> str:
+def checkpoint_digest(agent) -> str:
     """The agent's weights sha256 ('' for agents without weights)."""
     digest = getattr(agent, "checkpoint_sha256", "") or ""
     return str(digest)

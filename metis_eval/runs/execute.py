@@ -178,13 +178,23 @@ def _in_process(agent, identity, suite, tasks: Sequence[Task], run_dir: Path, si
         sink(run_chunk(agent, identity, suite, task, run_dir))
 
 
+def make_pinned(config: ScoreConfig, threads: int):
+    """The agent, built with BLAS/torch pinned to ``threads`` (before the import and after it)."""
+    pin_threads(threads)  # environment variables count only before torch is imported
+    agent = make(config)
+    pin_threads(threads)  # torch.set_num_threads once it is
+    return agent
+
+
+def start_worker(identity: RunIdentity, threads: int) -> tuple[Any, Suite]:
+    """What every worker (process or Ray actor) does once: its agent and its suite."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    return make_pinned(identity.config, threads), load_suite(identity.config.suite, identity.config.root)
+
+
 def _worker(conn, identity: RunIdentity, threads: int, run_dir: str) -> None:
     """A local worker process: build the agent once, then run chunks until told to stop."""
-    pin_threads(threads)
-    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    agent = make(identity.config)
-    pin_threads(threads)
-    suite = load_suite(identity.config.suite, identity.config.root)
+    agent, suite = start_worker(identity, threads)
     while True:
         task = conn.recv()
         if task is None:
@@ -259,7 +269,7 @@ def _receive(conn) -> list[SceneRow] | None:
         data = conn.recv()
     except (EOFError, OSError):
         return None
-    return [SceneRow(**{**d, "stages": tuple(d["stages"])}) for d in data]
+    return [SceneRow.from_dict(d) for d in data]
 
 
 def _retry(identity, suite, task: Task, why: str, pending: collections.deque, sink: Sink) -> None:
@@ -301,10 +311,8 @@ def run(
     run_dir = Path(run_dir)
     suite = load_suite(config.suite, config.root)
     scene_ids = suite.scene_ids[: config.num_scenes]
-    pin_threads(execution.threads)
-    agent = agent if agent is not None else make(config)
-    pin_threads(execution.threads)
-    sha = checkpoint_digest(config, agent)
+    agent = agent if agent is not None else make_pinned(config, execution.threads)
+    sha = checkpoint_digest(agent)
     identity = RunIdentity(config, config.config_hash(sha), sha)
     with ResultStore(run_dir) as store:
         store.register(identity.config_hash, {**config.to_dict(), "checkpoint_sha256": sha})

@@ -22,15 +22,10 @@ class _Worker:
     """The actor body: build the agent once, run chunks."""
 
     def __init__(self, identity, threads: int, run_dir: str) -> None:
-        from metis_eval.runs.execute import make, pin_threads
-        from scenarios.suites import load_suite
+        from metis_eval.runs.execute import start_worker
 
-        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-        pin_threads(threads)
         self.identity, self.run_dir = identity, Path(run_dir)
-        self.agent = make(identity.config)
-        pin_threads(threads)
-        self.suite = load_suite(identity.config.suite, identity.config.root)
+        self.agent, self.suite = start_worker(identity, threads)
 
     def run(self, task) -> list[dict]:
         from metis_eval.runs.execute import run_chunk
@@ -92,7 +87,7 @@ def run(identity, suite, tasks: Sequence, run_dir: Path, execution, sink, retry)
                 retry(identity, suite, task, why, pending, sink)
                 actors[index] = spawn()
                 continue
-            sink([SceneRow(**{**d, "stages": tuple(d["stages"])}) for d in rows])
+            sink([SceneRow.from_dict(d) for d in rows])
     finally:
         for actor in actors:
             ray.kill(actor)

@@ -81,6 +81,11 @@ class SceneRow:
     attempts: int
     wall_s: float
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SceneRow:
+        """From ``dataclasses.asdict`` output (e.g. sent back by a worker)."""
+        return cls(**{**data, "stages": tuple(data["stages"])})
+
     def digest(self) -> str:
         """sha256 of everything but the wall time."""
         data = dataclasses.asdict(self)
