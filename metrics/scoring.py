@@ -19,7 +19,6 @@ import numpy as np
 from metrics.aggregate import (
     FilterOutcome,
     TwoStageAggregate,
-    closed_loop_scene,
     epdms,
     human_filter,
     pdms,
@@ -27,22 +26,29 @@ from metrics.aggregate import (
     two_stage,
 )
 from metrics.comfort import EC_OVERLAP_SHIFT, extended_comfort
-from metrics.pdm_closed import pdm_closed
+from metrics.pdm.planner import PdmResult, pdm_closed
 from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
 from metrics.world import (
     FRAMES_V1,
     AgentFrames,
     ScoringWorld,
     log_replay_frames,
-    map_layers,
     red_lights,
     remove_initial_overlaps,
     scoring_world,
 )
 from scenarios.geometry import to_world
-from scenarios.kinematics import interpolate_plan, simulate_plans, simulate_reference, tracking_start_state
+from scenarios.kinematics import (
+    VELOCITY_FITS,
+    LqrParameters,
+    interpolate_plan,
+    lqr_parameters,
+    simulate_plans,
+    simulate_reference,
+    tracking_start_state,
+)
 from scenarios.scenario import Scenario
-from scenarios.types import PLAN_POSES, SceneKind
+from scenarios.types import PLAN_POSES, LightState, SceneKind
 
 MAX_PLAN_EXTENT = 300.0  # m from the ego in 4 s (75 m/s): beyond this a plan is nonsense
 MAX_HEADING = 4.0 * np.pi
@@ -89,10 +95,22 @@ class ScoringOptions:
     Attributes:
         human_filter: ``post_fix`` (default), ``pre_fix`` or ``off`` (NAVSIM_SCORING.md 4.3).
         traffic: Traffic policy; None replays the log (overlaps at t = 0 removed).
+        lqr: ``navsim`` (default: the velocity-fit matrix NAVSIM v2.2 really builds) or
+            ``corrected`` (the textbook jerk penalty); see NAVSIM_SCORING.md section 10.
     """
 
     human_filter: str = "post_fix"
     traffic: TrafficPolicy | None = None
+    lqr: str = "navsim"
+
+    def __post_init__(self) -> None:
+        if self.lqr not in VELOCITY_FITS:
+            raise ValueError(f"ScoringOptions.lqr: expected one of {VELOCITY_FITS}, found {self.lqr!r}")
+
+    @property
+    def lqr_params(self) -> LqrParameters:
+        """The tracker constants these options choose."""
+        return lqr_parameters(self.lqr)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +131,7 @@ class FrameScore:
         plan: (8, 3) the plan, ego frame.
         states: (41, 11) simulated agent states.
         reference_states: (41, 11) PDM-Closed's simulated states (EP's reference).
+        reference: PDM-Closed's own v2 columns in the same world (its EP normalised jointly).
         first_steps: Metric -> first violating step (-1 if none).
         details: Extra debug values (colliding track, raw progress, ...).
     """
@@ -129,6 +148,7 @@ class FrameScore:
     plan: np.ndarray
     states: np.ndarray
     reference_states: np.ndarray
+    reference: dict[str, float]
     first_steps: dict[str, int]
     details: dict[str, float]
     filter_mode: str = "post_fix"
@@ -150,10 +170,42 @@ def _traffic_frames(scenario: Scenario, start: int, states: np.ndarray, options:
     return options.traffic(scenario, start, states)
 
 
+def reference_plan(
+    scenario: Scenario, start: int, ego_state: np.ndarray, frames: AgentFrames, options: ScoringOptions
+) -> PdmResult:
+    """PDM-Closed from ``ego_state`` at log step ``start`` among the objects of frame 0 of ``frames``.
+
+    It depends on the frame, not on the agent: NAVSIM computes it once, in the metric cache.
+    """
+    step = min(start, scenario.num_steps - 1)
+
+    def is_red(group: int) -> bool:
+        return scenario.lights.state_of(group, step) == LightState.RED
+
+    return pdm_closed(scenario.roadmap, scenario.route, ego_state, frames, is_red, lqr=options.lqr_params)
+
+
+def _reference_states(reference: PdmResult, ego_state: np.ndarray, options: ScoringOptions) -> np.ndarray:
+    """(41, 11) PDM-Closed's output re-simulated from the true ego state, as the scorer does."""
+    return simulate_reference(reference.reference_poses[None], tracking_start_state(ego_state), options.lqr_params)[0]
+
+
 def score_frame(
-    scenario: Scenario, plan: object, *, start: int | None = None, options: ScoringOptions = ScoringOptions()
+    scenario: Scenario,
+    plan: object,
+    *,
+    start: int | None = None,
+    options: ScoringOptions = ScoringOptions(),
+    reference: PdmResult | None = None,
 ) -> FrameScore:
     """Score one plan from ``start`` (default: the scene's current time).
+
+    Args:
+        scenario: The scene (original or synthetic).
+        plan: (8, 3) poses in the ego frame at t = 0.5 .. 4 s.
+        start: Log step the plan starts at.
+        options: Filter, traffic policy, tracker.
+        reference: PDM-Closed at this frame, if already computed (it does not depend on the plan).
 
     Raises:
         PlanError: For a bad plan, before anything is simulated.
@@ -161,13 +213,15 @@ def score_frame(
     plan = validate_plan(plan)
     start = scenario.current_index if start is None else start
     logged = scenario.ego.states[start]
-    agent_states = simulate_plans(plan[None], logged)
-    world = scoring_world(scenario, start, frames=_traffic_frames(scenario, start, agent_states[0], options))
-    reference = pdm_closed(world, scenario.roadmap)
-    states = np.concatenate([reference.states[None], agent_states])
+    if reference is None:
+        reference = reference_plan(scenario, start, logged, log_replay_frames(scenario, start, 1), options)
+    agent_states = simulate_plans(plan[None], logged, params=options.lqr_params)
+    frames = _traffic_frames(scenario, start, agent_states[0], options)
+    world = scoring_world(scenario, start, frames=frames, layers=reference.context.layers)
+    states = np.concatenate([_reference_states(reference, logged, options)[None], agent_states])
     results, _ = score_proposals(states, world, ALL_METRICS)
     raw = _columns(results, 1, V2_METRICS)
-    human = _human_columns(scenario, start, options) if scenario.kind is SceneKind.ORIGINAL else None
+    human = _human_columns(scenario, start, options, reference) if scenario.kind is SceneKind.ORIGINAL else None
     outcome = human_filter(raw, human, options.human_filter)
     return _frame(scenario.id, start, plan, states, results, raw, human, outcome, options.human_filter)
 
@@ -187,6 +241,7 @@ def _frame(scene_id, start, plan, states, results, raw, human, outcome: FilterOu
         plan=plan,
         states=states[1],
         reference_states=states[0],
+        reference=_columns(results, 0, V2_METRICS),
         first_steps={name: int(results[name].first_step[1]) for name in ALL_METRICS},
         details=_details(results),
         filter_mode=mode,
@@ -194,22 +249,27 @@ def _frame(scene_id, start, plan, states, results, raw, human, outcome: FilterOu
 
 
 def _details(results) -> dict[str, float]:
+    """The agent's per-metric debug values, and PDM-Closed's raw progress (``ep.reference_raw_progress_m``)."""
     out = {}
     for name, result in results.items():
         for key, values in result.detail.items():
             if np.ndim(values) == 1:
                 out[f"{name}.{key}"] = float(values[1])
+    out["ep.reference_raw_progress_m"] = float(results["ep"].detail["raw_progress_m"][0])
     return out
 
 
-def _human_columns(scenario: Scenario, start: int, options: ScoringOptions) -> dict[str, float] | None:
+def _human_columns(
+    scenario: Scenario, start: int, options: ScoringOptions, reference: PdmResult
+) -> dict[str, float] | None:
     """The logged human's v2 columns: its own tracking, traffic rollout, scored alone, no history."""
     anchored = scenario if start == scenario.current_index else scenario.reanchored(start)
     human_plan = anchored.human_future_poses
     if human_plan is None:
         return None
-    states = simulate_plans(human_plan[None], scenario.ego.states[start])
-    world = scoring_world(scenario, start, frames=_traffic_frames(scenario, start, states[0], options), history=None)
+    states = simulate_plans(human_plan[None], scenario.ego.states[start], params=options.lqr_params)
+    frames = _traffic_frames(scenario, start, states[0], options)
+    world = scoring_world(scenario, start, frames=frames, history=None, layers=reference.context.layers)
     results, _ = score_proposals(states, world, V2_METRICS)
     return _columns(results, 0, V2_METRICS)
 
@@ -379,13 +439,15 @@ def score_stage(
         human: Whether to apply the filter against the logged human (stage 1 of an original scene).
         replan_steps: Ticks between consecutive plans (EC compares plans this far apart).
     """
-    layers = map_layers(scenario.roadmap, scenario.route)
+    executed = np.asarray(executed, dtype=np.float64)
+    reference = reference_plan(scenario, start, executed[0], frames, options)
+    layers = reference.context.layers
     world = ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_frames), executed[0], history)
-    reference = pdm_closed(world, scenario.roadmap)
-    states = np.concatenate([reference.states[None], np.asarray(executed, dtype=np.float64)[None]])
+    reference_states = _reference_states(reference, executed[0], options)
+    states = np.concatenate([reference_states[None], executed[None]])
     results, _ = score_proposals(states, world, ALL_METRICS)
     raw = _columns(results, 1, V2_METRICS)
-    human_cols = _logged_human_stage(scenario, start, options) if human else None
+    human_cols = _logged_human_stage(scenario, start, options, reference) if human else None
     outcome = human_filter(raw, human_cols, options.human_filter)
     ec = plan_pair_ec(plan_states, replan_steps)
     columns = outcome.columns | {"ec": ec} if ec is not None else dict(outcome.columns)
@@ -399,29 +461,31 @@ def score_stage(
         epdms=float(epdms(scored)),
         pdms=float(pdms(v1)),
         v1=v1,
-        reference_states=reference.states,
+        reference_states=reference_states,
         first_steps={name: int(results[name].first_step[1]) for name in ALL_METRICS},
     )
 
 
-def _logged_human_stage(scenario: Scenario, start: int, options: ScoringOptions) -> dict[str, float] | None:
+def _logged_human_stage(
+    scenario: Scenario, start: int, options: ScoringOptions, reference: PdmResult
+) -> dict[str, float] | None:
     """The logged drive over the stage, scored as driven (no tracking), alone, without history."""
     if start + 40 >= scenario.num_steps or not scenario.ego.valid[start : start + 41].all():
         return None
     states = scenario.ego.states[start : start + 41][None]
     frames = remove_initial_overlaps(log_replay_frames(scenario, start, FRAMES_V1), states[0, 0])
-    world = scoring_world(scenario, start, frames=frames, history=None)
+    world = scoring_world(scenario, start, frames=frames, history=None, layers=reference.context.layers)
     results, _ = score_proposals(states, world, V2_METRICS)
     return _columns(results, 0, V2_METRICS)
 
 
-def scene_closed_loop(stage1: StageScore, stage2: StageScore) -> float:
-    """Closed-loop scene EPDMS: stage 1 x stage 2."""
-    return closed_loop_scene(stage1.epdms, stage2.epdms)
-
-
 def simulate_from(
-    state: np.ndarray, plan: np.ndarray, *, logged_start: bool = False, steps: int | None = None
+    state: np.ndarray,
+    plan: np.ndarray,
+    *,
+    logged_start: bool = False,
+    steps: int | None = None,
+    params: LqrParameters | None = None,
 ) -> np.ndarray:
     """(41, 11) a plan tracked for 4 s from ``state``.
 
@@ -431,6 +495,8 @@ def simulate_from(
         logged_start: Zero steering and yaw rates first, as NAVSIM does for logged states. In
             closed loop the ego's true steering carries over from one plan to the next.
         steps: Track only the first ``steps`` steps (what a replanning interval executes).
+        params: Tracker constants (default: NAVSIM's).
     """
     start = tracking_start_state(state) if logged_start else np.asarray(state, dtype=np.float64)
-    return simulate_reference(interpolate_plan(plan[None], start[None]), start, steps=steps)[0]
+    reference = interpolate_plan(plan[None], start[None])
+    return simulate_reference(reference, start, params or lqr_parameters("navsim"), steps=steps)[0]

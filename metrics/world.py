@@ -17,10 +17,11 @@ import weakref
 import numpy as np
 import shapely
 
+from metrics.pdm.graph import road_graph
 from scenarios.geometry import box_corners
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route, Scenario
-from scenarios.types import EGO, SIM_DT, AreaLayer, LightState
+from scenarios.types import EGO, SIM_DT, LightState
 
 FRAMES_V2 = 41  # t = 0 .. 4.0 s
 FRAMES_V1 = 50  # v1's TTC looks up to 0.9 s past the horizon
@@ -71,42 +72,76 @@ _LAYER_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def map_layers(roadmap: RoadMap, route: Route) -> MapLayers:
-    """Build (or fetch the cached) :class:`MapLayers` of a map and route."""
+    """The whole map's layers with the scene's route and route centreline (cached).
+
+    What event detection and rewards read; the scorer uses PDM-Closed's frame layers
+    (:func:`metrics.pdm.planner.frame_context`), which are limited to 100 m around the ego and
+    follow the corrected route and PDM-Closed's centreline, as NAVSIM's metric cache does.
+    """
     per_map = _LAYER_CACHE.setdefault(roadmap, {})
     key = (route.roadblock_ids, route.lane_ids, route.centerline.tobytes())
     if key not in per_map:
-        per_map[key] = _build_layers(roadmap, route)
+        graph = road_graph(roadmap)
+        blocks = set(route.roadblock_ids)
+        per_map[key] = build_layers(
+            roadmap,
+            route,
+            lane_ids=[lane.id for lane in roadmap.lanes],
+            on_route={lane.id for lane in roadmap.lanes if lane.roadblock_id in blocks},
+            roadblock_polygons=[],
+            intersections=graph.intersections,
+            carparks=[],
+            centerline=shapely.LineString(route.centerline),
+            drivable=[shapely.Polygon(a.polygon) for a in roadmap.areas],
+        )
     return per_map[key]
 
 
-def _build_layers(roadmap: RoadMap, route: Route) -> MapLayers:
-    lanes = roadmap.lanes
-    polygons = np.empty(len(lanes), dtype=object)
-    for i, lane in enumerate(lanes):
-        poly = shapely.Polygon(lane.polygon_coords)
-        polygons[i] = poly if poly.is_valid else shapely.make_valid(poly)
+def build_layers(
+    roadmap: RoadMap,
+    route: Route,
+    *,
+    lane_ids: list[str],
+    on_route: set[str],
+    roadblock_polygons: list,
+    intersections: list,
+    carparks: list,
+    centerline: shapely.LineString,
+    drivable: list | None = None,
+) -> MapLayers:
+    """Map layers from chosen lanes and areas.
+
+    Args:
+        roadmap: The map.
+        route: The scene's route: its signalled connectors are TLC's red-light candidates.
+        lane_ids: Lanes and lane connectors, in drivable-map order.
+        on_route: Lane ids that count as on route (DDC).
+        roadblock_polygons: Roadblock areas (drivable).
+        intersections: Intersection areas (drivable; DDC and LK exempt them).
+        carparks: Car-park areas (drivable).
+        centerline: The centreline EP and LK measure against.
+        drivable: The drivable polygons, if not roadblocks + intersections + car parks.
+    """
+    graph = road_graph(roadmap)
+    lanes = [graph.lanes[i] for i in lane_ids]
+    by_id = roadmap.lane_by_id
     blocks = set(route.roadblock_ids)
-    on_route = np.array([lane.roadblock_id in blocks for lane in lanes], dtype=bool)
-    connector = np.array([lane.is_intersection for lane in lanes], dtype=bool)
-    drivable = [shapely.Polygon(a.polygon) for a in roadmap.areas]
-    intersections = [shapely.Polygon(a.polygon) for a in roadmap.areas if a.layer is AreaLayer.INTERSECTION]
     route_lanes = set(route.lane_ids)
     signalled = [
-        (i, lane.light_group)
-        for i, lane in enumerate(lanes)
-        if lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
+        lane for lane in roadmap.lanes if lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
     ]
     # NAVSIM's red-light polygons are every red on-route connector; keep those on the route's lane path first.
-    signalled.sort(key=lambda item: (lanes[item[0]].id not in route_lanes, item[0]))
+    signalled.sort(key=lambda lane: (lane.id not in route_lanes, graph.lanes[lane.id].index))
+    area = roadblock_polygons + intersections + carparks if drivable is None else drivable
     return MapLayers(
-        lanes=polygons,
-        lane_is_connector=connector,
-        lane_on_route=on_route,
-        drivable=_object_array(drivable),
+        lanes=_object_array([lane.polygon for lane in lanes]),
+        lane_is_connector=np.array([by_id[lane.id].is_intersection for lane in lanes], dtype=bool),
+        lane_on_route=np.array([lane.id in on_route for lane in lanes], dtype=bool),
+        drivable=_object_array(area),
         intersections=_object_array(intersections),
-        centerline=shapely.LineString(route.centerline),
-        signalled=_object_array([polygons[i] for i, _ in signalled]),
-        signalled_groups=np.array([g for _, g in signalled], dtype=np.int64),
+        centerline=centerline,
+        signalled=_object_array([graph.lanes[lane.id].polygon for lane in signalled]),
+        signalled_groups=np.array([lane.light_group for lane in signalled], dtype=np.int64),
     )
 
 
@@ -284,6 +319,7 @@ def scoring_world(
     frames: AgentFrames | None = None,
     num_frames: int = FRAMES_V1,
     history: np.ndarray | str | None = "log",
+    layers: MapLayers | None = None,
 ) -> ScoringWorld:
     """The scoring world of ``scenario`` from ``start`` (default: its current index).
 
@@ -294,9 +330,10 @@ def scoring_world(
             overlaps removed.
         num_frames: Frames to prepare (50 serves both v1 and v2).
         history: ``"log"`` for the logged past, None for none, or an explicit (14, 11) array.
+        layers: The frame's map layers (PDM-Closed's context); default the whole map and route.
     """
     start = scenario.current_index if start is None else start
-    layers = map_layers(scenario.roadmap, scenario.route)
+    layers = map_layers(scenario.roadmap, scenario.route) if layers is None else layers
     start_state = scenario.ego.states[start]
     if frames is None:
         frames = remove_initial_overlaps(log_replay_frames(scenario, start, num_frames), start_state)

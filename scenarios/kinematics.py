@@ -137,6 +137,9 @@ class LqrParameters:
         initial_curvature_penalty: Regularisation of the initial curvature.
         stopping_gain: Proportional gain of the stopping controller.
         stopping_velocity: Below this speed (both reference and actual) the stopping controller acts.
+        velocity_fit: ``navsim`` (default) penalises the velocity fit with the matrix NAVSIM v2.2
+            really builds (NAVSIM_SCORING.md section 10): mostly the accelerations themselves;
+            ``corrected`` penalises their first differences (the jerk), as the fit intends.
     """
 
     horizon: int = 10
@@ -149,14 +152,46 @@ class LqrParameters:
     initial_curvature_penalty: float = 1e-10
     stopping_gain: float = 0.5
     stopping_velocity: float = 0.2
+    velocity_fit: str = "navsim"
+
+    def __post_init__(self) -> None:
+        if self.velocity_fit not in VELOCITY_FITS:
+            raise ValueError(
+                f"LqrParameters.velocity_fit: expected one of {VELOCITY_FITS}, found {self.velocity_fit!r}"
+            )
 
 
+VELOCITY_FITS = ("navsim", "corrected")
 DEFAULT_LQR = LqrParameters()
+CORRECTED_LQR = LqrParameters(velocity_fit="corrected")
 
 
-def _difference_matrix(n: int) -> np.ndarray:
-    """(n - 1, n) first differences."""
+def lqr_parameters(velocity_fit: str) -> LqrParameters:
+    """The tracker constants with the named velocity-fit penalty (``navsim`` or ``corrected``)."""
+    return DEFAULT_LQR if velocity_fit == "navsim" else LqrParameters(velocity_fit=velocity_fit)
+
+
+def difference_matrix(n: int) -> np.ndarray:
+    """(n - 1, n) first differences: row i is a_{i+1} - a_i."""
     return np.eye(n - 1, n, 1) - np.eye(n - 1, n)
+
+
+def navsim_banded_matrix(n: int) -> np.ndarray:
+    """(n - 1, n) the jerk-penalty matrix as NAVSIM v2.2 builds it.
+
+    NAVSIM writes the +1 band and then a -1 identity over the first n - 1 columns, which erases
+    the +1 of every row but the last: row i is -a_i for i < n - 2, the last row a_{n-1} - a_{n-2}.
+    """
+    out = np.eye(n - 1, n, 1)
+    out[:, : n - 1] = -np.eye(n - 1)
+    return out
+
+
+def velocity_penalty(m: int, params: LqrParameters = DEFAULT_LQR) -> np.ndarray:
+    """(m, m) regulariser of the velocity fit's unknowns [v0, a_0 .. a_{m-2}] (v0 is not penalised)."""
+    band = navsim_banded_matrix(m - 1) if params.velocity_fit == "navsim" else difference_matrix(m - 1)
+    r = np.concatenate([np.zeros((m - 2, 1)), band], axis=1)
+    return params.jerk_penalty * (r.T @ r)
 
 
 def fit_velocity_profile(poses: np.ndarray, params: LqrParameters = DEFAULT_LQR, dt: float = SIM_DT) -> np.ndarray:
@@ -183,9 +218,8 @@ def fit_velocity_profile(poses: np.ndarray, params: LqrParameters = DEFAULT_LQR,
     a[:, 1::2, 0] = sin * dt
     a[:, 0::2, 1:] = cos[..., None] * lower
     a[:, 1::2, 1:] = sin[..., None] * lower
-    r = np.concatenate([np.zeros((m - 2, 1)), _difference_matrix(m - 1)], axis=1)
     a_t = a.transpose(0, 2, 1)
-    normal = a_t @ a + params.jerk_penalty * (r.T @ r)
+    normal = a_t @ a + velocity_penalty(m, params)
     y = displacements.reshape(poses.shape[0], 2 * m, 1)
     # The regularised normal matrix is positive definite: a solve equals NAVSIM's pinv up to rounding.
     x = np.linalg.solve(normal, a_t @ y)[..., 0]
@@ -332,16 +366,20 @@ def tracking_start_state(logged_state: np.ndarray) -> np.ndarray:
     return state
 
 
-def simulate_plans(plans: np.ndarray, logged_state: np.ndarray, plan_dt: float = 0.5) -> np.ndarray:
+def simulate_plans(
+    plans: np.ndarray, logged_state: np.ndarray, plan_dt: float = 0.5, params: LqrParameters = DEFAULT_LQR
+) -> np.ndarray:
     """Simulate plans in the ego frame from a logged state: interpolate to 10 Hz, then track.
 
     Args:
         plans: (P, 8, 3) plans in the ego frame of ``logged_state``.
         logged_state: (11,) the true state at planning time.
+        plan_dt: Spacing of plan poses in s.
+        params: Tracker constants.
 
     Returns:
         (P, 41, 11) simulated states.
     """
     start = tracking_start_state(logged_state)
     reference = interpolate_plan(plans, np.broadcast_to(start, (plans.shape[0], 11)), plan_dt)
-    return simulate_reference(reference, start)
+    return simulate_reference(reference, start, params)

@@ -212,10 +212,25 @@ def test_t9_extended_comfort():
     assert _ec(0.0, 0.0, 0.2, 0.0) == 0.0
 
 
+def _wavy_states(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    states = np.zeros((1, 41, 11))
+    states[0, :, 5] = np.cumsum(rng.normal(0, 0.8, 41))
+    states[0, :, 2] = np.cumsum(rng.normal(0, 0.05, 41))
+    return states
+
+
 def test_t9_overlap_is_36_samples():
-    a, b = _comfort_states(), _comfort_states()
-    result = extended_comfort(a, b)
-    assert result.rms.shape == (1, 4)
+    # EC compares cur[0:36] with prev[5:41]: plans that agree there and differ only from sample 36
+    # of the current frame on (the 0.5 s past the previous frame's horizon) are consistent.
+    prev = _wavy_states(0)
+    cur = np.zeros_like(prev)
+    cur[:, :36] = prev[:, 5:]
+    cur[:, 36:] = _wavy_states(1)[:, 36:] * 50.0
+    assert extended_comfort(cur, prev).value[0] == 1.0
+    cur[:, 35, 5] += 30.0  # the last overlapping sample counts
+    assert extended_comfort(cur, prev).value[0] == 0.0
+    assert extended_comfort(cur, prev).rms.shape == (1, 4)
 
 
 # ---- T10 two-stage and filter ----

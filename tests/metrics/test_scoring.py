@@ -7,12 +7,12 @@ import re
 import numpy as np
 import pytest
 
-from metrics.pdm_closed import pdm_closed
 from metrics.registry import METRICS, MetricRegistry
 from metrics.scoring import (
     PlanError,
     ScoringOptions,
     plan_pair_ec,
+    reference_plan,
     score_frame,
     score_stage,
     score_two_stage,
@@ -20,7 +20,7 @@ from metrics.scoring import (
     two_stage_frames,
     validate_plan,
 )
-from metrics.world import log_replay_frames, scoring_world
+from metrics.world import log_replay_frames
 from scenarios.testing import world_w_scenario
 from scenarios.types import AgentType
 
@@ -96,11 +96,15 @@ def test_ep_normalises_against_pdm_closed():
     assert frame.details["ep.normaliser_m"] == pytest.approx(reference_progress, rel=1e-6)
 
 
+def _pdm(scene):
+    start = scene.current_index
+    return reference_plan(scene, start, scene.ego.states[start], log_replay_frames(scene, start, 1), ScoringOptions())
+
+
 def test_pdm_closed_stops_for_a_stopped_vehicle_and_cruises_otherwise():
-    free = pdm_closed(scoring_world(world_w_scenario(speed=10.0)), world_w_scenario().roadmap)
+    free = _pdm(world_w_scenario(speed=10.0))
     assert free.states[-1, 0] > 30.0 and abs(free.states[-1, 1]) < 1.0
-    blocked_scene = world_w_scenario(speed=10.0, boxes=[{"x": 30.0, "y": 0.0}])
-    blocked = pdm_closed(scoring_world(blocked_scene), blocked_scene.roadmap)
+    blocked = _pdm(world_w_scenario(speed=10.0, boxes=[{"x": 30.0, "y": 0.0}]))
     front = blocked.states[:, 0] + 4.049
     assert front.max() < 28.0  # stops behind the car's rear at x = 28
     assert blocked.proposal_poses.shape == (15, 41, 3) and blocked.scores.shape == (15,)
