@@ -30,16 +30,19 @@ from metis_eval.env import core
 from metis_eval.env.config import EnvConfig
 from metis_eval.sensors.bev import BevConfig
 from metis_eval.sensors.camera import CameraConfig
+from metrics.aggregate import closed_loop_scene
 from metrics.scoring import (
+    PROTOCOLS,
     FrameScore,
+    OneStageScore,
     PlanError,
     ScoringOptions,
     StageScore,
     TwoStageScore,
-    score_two_stage,
-    two_stage_frames,
+    protocol_frames,
+    score_pseudo,
 )
-from metrics.traffic import reactive_policy
+from metrics.traffic import traffic_policy
 from scenarios.scenario import Scenario
 from scenarios.types import STAGE_STEPS
 
@@ -53,8 +56,14 @@ class RolloutOptions:
 
     Attributes:
         mode: ``pseudo`` or ``closed-loop``.
-        traffic: ``log`` or ``reactive`` (closed-loop stage 2 is always reactive).
+        traffic: ``log``, ``navsim-idm`` (NAVSIM's reactive IDM) or ``reactive`` (this
+            project's drivers). Closed-loop stage 2 always reacts: it continues a reactive
+            stage 1's traffic, or starts ``reactive`` after a log-replay stage 1.
+        protocol: Pseudo mode's NAVSIM protocol: ``two-stage`` (navhard's ``run_pdm_score.py``)
+            or ``one-stage`` (navtest's ``run_pdm_score_one_stage.py``). Closed loop always
+            drives two stages.
         human_filter: ``post_fix``, ``pre_fix`` or ``off``.
+        lqr: The tracker's velocity fit: ``navsim`` (as NAVSIM runs) or ``corrected``.
         camera: Camera settings for agents that ask for images.
         bev: BEV settings for agents that ask for a raster.
         batch_size: Scenes stepped in lockstep (one ``act_batch`` per step).
@@ -67,7 +76,9 @@ class RolloutOptions:
 
     mode: str = "closed-loop"
     traffic: str = "log"
+    protocol: str = "two-stage"
     human_filter: str = "post_fix"
+    lqr: str = "navsim"
     camera: CameraConfig = CameraConfig()
     bev: BevConfig = BevConfig()
     batch_size: int = 1
@@ -75,16 +86,18 @@ class RolloutOptions:
     step_timeout: float | None = None
 
     def __post_init__(self) -> None:
-        EnvConfig(mode=self.mode, traffic=self.traffic)  # validates both
+        EnvConfig(mode=self.mode, traffic=self.traffic, lqr=self.lqr)  # validates them
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"RolloutOptions.protocol: expected one of {PROTOCOLS}, found {self.protocol!r}")
+        if self.mode == "closed-loop" and self.protocol != "two-stage":
+            raise ValueError("RolloutOptions.protocol: closed loop always drives two stages; use protocol='two-stage'")
         if self.batch_size < 1:
             raise ValueError(f"RolloutOptions.batch_size: expected >= 1, found {self.batch_size}")
 
     @property
     def scoring(self) -> ScoringOptions:
         """Scoring options for the metrics package."""
-        return ScoringOptions(
-            human_filter=self.human_filter, traffic=reactive_policy if self.traffic == "reactive" else None
-        )
+        return ScoringOptions(human_filter=self.human_filter, traffic=traffic_policy(self.traffic), lqr=self.lqr)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,10 +125,12 @@ class SceneResult:
         scene_id: Scene id.
         scenario_type: Its type tag.
         mode: ``pseudo`` or ``closed-loop``.
-        traffic: ``log`` or ``reactive``.
+        traffic: The traffic mode.
+        protocol: ``one-stage`` or ``two-stage``.
         outcome: One of ``OUTCOMES``.
         error: What went wrong (empty when scored).
-        epdms: Scene EPDMS (two-stage combined, or stage 1 x stage 2).
+        epdms: Scene EPDMS (pseudo: the t0 frame's for one-stage, the combined score for
+            two-stage; closed loop: stage 1 x stage 2).
         pdms: Scene PDMS (v1, stage 1 at t0 in pseudo mode; stage-1 PDMS in closed loop).
         subscores: Headline sub-scores (stage 1).
         stages: Per-stage results.
@@ -135,6 +150,7 @@ class SceneResult:
     stages: tuple[StageResult, ...]
     wall_s: float
     detail: Any = None
+    protocol: str = "two-stage"
 
     @property
     def scored(self) -> bool:
@@ -150,7 +166,21 @@ def failed(
         raise ValueError(f"failed outcome must be one of {OUTCOMES[1:]}, got {outcome!r}")
     kind = scenario.scenario_type.value if scenario is not None else "unknown"
     zeros = dict.fromkeys(HEADLINE, 0.0)
-    return SceneResult(scene_id, kind, options.mode, options.traffic, outcome, error, 0.0, 0.0, zeros, (), wall_s)
+    return SceneResult(
+        scene_id,
+        kind,
+        options.mode,
+        options.traffic,
+        outcome,
+        error,
+        0.0,
+        0.0,
+        zeros,
+        (),
+        wall_s,
+        None,
+        options.protocol,
+    )
 
 
 class RolloutSubscriber(Protocol):
@@ -222,6 +252,7 @@ def _sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: s
     return EnvConfig(
         mode=mode,
         traffic=traffic,
+        lqr=options.lqr,
         camera=options.camera if "camera" in agent.sensors else None,
         bev=options.bev if "bev" in agent.sensors else None,
         reward="epdms" if mode == "closed-loop" and options.step_scores else "none",
@@ -304,7 +335,7 @@ def _pseudo_batch(agent: Agent, scenarios: list[Scenario], options: RolloutOptio
 
 
 def _pseudo_scene(agent, scenario, options, config, subscribers, start) -> SceneResult:
-    frames = two_stage_frames(scenario)
+    frames = protocol_frames(scenario, options.protocol)
     sensors = core.Sensors(scenario, config)
     states = [core.reset(f.scenario, config, expert_log=scenario.ego.states) for f in frames]
     privileged = "privileged" in agent.sensors
@@ -317,7 +348,7 @@ def _pseudo_scene(agent, scenario, options, config, subscribers, start) -> Scene
     for frame, plan in zip(frames, raw, strict=True):
         plans[frame.key] = _valid_poses(plan, frame.key)
         trajectories[frame.key] = plan
-    scored = score_two_stage(scenario, plans, options.scoring)
+    scored = score_pseudo(scenario, plans, options.protocol, options.scoring)
     for frame, state, obs in zip(frames, states, observations, strict=True):
         event = StepEvent(
             scenario.id,
@@ -342,16 +373,22 @@ def _valid_poses(plan, key: str) -> np.ndarray:
         raise AgentError(f"invalid plan: {err}") from None
 
 
-def pseudo_result(scenario: Scenario, options: RolloutOptions, scored: TwoStageScore, wall_s: float) -> SceneResult:
-    """The scene result of a two-stage pseudo-mode score."""
-    k = len(scored.epdms.weights_now)
-    stage_two_pdms = 0.5 * sum(
-        w * scored.frames[f"s2/{j}"].pdms for j, w in enumerate(scored.epdms.weights_now)
-    ) + 0.5 * sum(w * scored.frames[f"s2/{j}/prev"].pdms for j, w in enumerate(scored.epdms.weights_prev))
-    stages = (
-        StageResult(1, scored.epdms.stage_one, scored.pdms, scored.stage_one),
-        StageResult(2, scored.epdms.stage_two, float(stage_two_pdms) if k else 0.0, scored.stage_two),
-    )
+def pseudo_result(
+    scenario: Scenario, options: RolloutOptions, scored: TwoStageScore | OneStageScore, wall_s: float
+) -> SceneResult:
+    """The scene result of a pseudo-mode score (one- or two-stage)."""
+    if isinstance(scored, OneStageScore):
+        stages: tuple[StageResult, ...] = (StageResult(1, scored.epdms, scored.pdms, dict(scored.subscores)),)
+        epdms, subscores = scored.epdms, scored.subscores
+    else:
+        stage_two_pdms = 0.5 * sum(
+            w * scored.frames[f"s2/{j}"].pdms for j, w in enumerate(scored.epdms.weights_now)
+        ) + 0.5 * sum(w * scored.frames[f"s2/{j}/prev"].pdms for j, w in enumerate(scored.epdms.weights_prev))
+        stages = (
+            StageResult(1, scored.epdms.stage_one, scored.pdms, scored.stage_one),
+            StageResult(2, scored.epdms.stage_two, float(stage_two_pdms), scored.stage_two),
+        )
+        epdms, subscores = scored.epdms.combined, scored.stage_one
     return SceneResult(
         scene_id=scenario.id,
         scenario_type=scenario.scenario_type.value,
@@ -359,12 +396,13 @@ def pseudo_result(scenario: Scenario, options: RolloutOptions, scored: TwoStageS
         traffic=options.traffic,
         outcome="scored",
         error="",
-        epdms=scored.epdms.combined,
+        epdms=epdms,
         pdms=scored.pdms,
-        subscores={k: float(v) for k, v in scored.stage_one.items()},
+        subscores={k: float(v) for k, v in subscores.items()},
         stages=stages,
         wall_s=wall_s,
         detail=scored,
+        protocol=options.protocol,
     )
 
 
@@ -471,10 +509,10 @@ def score_terminated(state: core.SimState, options: RolloutOptions | ScoringOpti
 
 
 def _stage_two(state: core.SimState, config: EnvConfig) -> core.SimState:
-    """Stage 2 continues from where the ego is, with reactive traffic (continuing stage 1's if reactive)."""
+    """Stage 2 continues from where the ego is, with reactive traffic (continuing stage 1's if it reacted)."""
     driven = state.executed
     history = driven[-16:-2] if len(driven) >= 16 else None
-    stage_config = dataclasses.replace(config, traffic="reactive")
+    stage_config = dataclasses.replace(config, traffic="reactive" if config.traffic == "log" else config.traffic)
     new = core.reset(
         state.scenario,
         stage_config,
@@ -511,7 +549,7 @@ def _closed_loop_result(s: _Live, options: RolloutOptions) -> SceneResult:
         traffic=options.traffic,
         outcome="scored",
         error="",
-        epdms=one.epdms * two.epdms,
+        epdms=closed_loop_scene(one.epdms, two.epdms),
         pdms=one.pdms,
         subscores={k: float(v) for k, v in one.subscores.items()},
         stages=stages,
@@ -541,7 +579,14 @@ def run_scenes(
     for i in range(0, len(scenarios), batch):
         group = list(scenarios[i : i + batch])
         for scenario in group:
-            agent.reset({"scene_id": scenario.id, "mode": options.mode, "traffic": options.traffic})
+            agent.reset(
+                {
+                    "scene_id": scenario.id,
+                    "mode": options.mode,
+                    "traffic": options.traffic,
+                    "protocol": options.protocol,
+                }
+            )
         runner = _closed_loop_batch if options.mode == "closed-loop" else _pseudo_batch
         results += runner(agent, group, options, list(subscribers))
     return results

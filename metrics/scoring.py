@@ -1,10 +1,11 @@
-"""The scoring entry points: one frame, NAVSIM's two-stage pseudo-simulation, closed-loop stages.
+"""The scoring entry points: one frame, NAVSIM's one- and two-stage pseudo-simulation, closed-loop stages.
 
 - :func:`score_frame` scores one plan from one start (NAVSIM's ``pdm_score``): it tracks the
   plan, runs the traffic policy, scores agent and PDM-Closed jointly (for EP), and applies the
   false-positive filter against the logged human on original scenes.
-- :func:`two_stage_frames` lists the frames a two-stage scene needs plans for;
-  :func:`score_two_stage` combines their scores exactly as NAVSIM v2.2.
+- :func:`protocol_frames` lists the frames a protocol needs plans for; :func:`score_one_stage`
+  (navtest's protocol) and :func:`score_two_stage` (navhard's) combine their scores exactly as
+  NAVSIM v2.2's ``run_pdm_score_one_stage.py`` and ``run_pdm_score.py``.
 - :func:`score_stage` scores an executed closed-loop stage (already driven, not tracked).
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from metrics.aggregate import (
 from metrics.comfort import EC_OVERLAP_SHIFT, extended_comfort
 from metrics.pdm.planner import PdmResult, pdm_closed
 from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
+from metrics.traffic import TrafficPolicy
 from metrics.world import (
     FRAMES_V1,
     AgentFrames,
@@ -52,9 +54,6 @@ from scenarios.types import PLAN_POSES, LightState, SceneKind
 
 MAX_PLAN_EXTENT = 300.0  # m from the ego in 4 s (75 m/s): beyond this a plan is nonsense
 MAX_HEADING = 4.0 * np.pi
-
-TrafficPolicy = Callable[[Scenario, int, np.ndarray], AgentFrames]
-"""(scenario, start step, (41, 11) ego states) -> agent frames; reactive traffic reacts to the ego."""
 
 
 class PlanError(ValueError):
@@ -290,9 +289,29 @@ class FrameSpec:
     scenario: Scenario
 
 
+PROTOCOLS = ("one-stage", "two-stage")
+"""NAVSIM's pseudo-simulation protocols: ``run_pdm_score_one_stage.py`` and ``run_pdm_score.py``."""
+
+
+def one_stage_frames(scenario: Scenario) -> list[FrameSpec]:
+    """The frame at t0 and its EC companion at t0 - 0.5 s."""
+    return [FrameSpec("orig", scenario), FrameSpec("prev", scenario.reanchored(scenario.current_index - 5))]
+
+
+def protocol_frames(scenario: Scenario, protocol: str) -> list[FrameSpec]:
+    """The frames a protocol needs plans for.
+
+    Raises:
+        ValueError: For an unknown protocol.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
+    return one_stage_frames(scenario) if protocol == "one-stage" else two_stage_frames(scenario)
+
+
 def two_stage_frames(scenario: Scenario) -> list[FrameSpec]:
     """Stage 1 at t0 and t0 - 0.5 s, then every stage-2 variant and its previous frame."""
-    frames = [FrameSpec("orig", scenario), FrameSpec("prev", scenario.reanchored(scenario.current_index - 5))]
+    frames = one_stage_frames(scenario)
     for k in range(len(scenario.variants)):
         frames.append(FrameSpec(f"s2/{k}", scenario.stage2_scenario(k)))
         frames.append(FrameSpec(f"s2/{k}/prev", scenario.stage2_scenario(k, previous=True)))
@@ -353,6 +372,49 @@ def score_two_stage(
         for n in names
     }
     return TwoStageScore(scores, aggregate, stage_one, stage_two, scores["orig"].pdms)
+
+
+@dataclasses.dataclass(frozen=True)
+class OneStageScore:
+    """A scene scored as NAVSIM's one-stage protocol scores a token (navtest).
+
+    Attributes:
+        frames: ``orig`` and ``prev``, EC included (prev is only the EC companion).
+        epdms: EPDMS of the t0 frame, EC from the t0 - 0.5 s pair (denominator 16).
+        subscores: The t0 frame's sub-scores.
+        pdms: PDMS of the t0 frame.
+    """
+
+    frames: dict[str, FrameScore]
+    epdms: float
+    subscores: dict[str, float]
+    pdms: float
+
+
+def score_one_stage(
+    scenario: Scenario, plans: Mapping[str, object], options: ScoringOptions = ScoringOptions()
+) -> OneStageScore:
+    """Score a scene from the plans of :func:`one_stage_frames` (``run_pdm_score_one_stage.py``)."""
+    specs = one_stage_frames(scenario)
+    missing = [spec.key for spec in specs if spec.key not in plans]
+    if missing:
+        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
+    scores = {
+        spec.key: score_frame(spec.scenario, validate_plan(plans[spec.key], f"plan[{spec.key}]"), options=options)
+        for spec in specs
+    }
+    scores = _pair_ec(scores, 0)
+    orig = scores["orig"]
+    return OneStageScore(scores, orig.epdms, dict(orig.subscores), orig.pdms)
+
+
+def score_pseudo(
+    scenario: Scenario, plans: Mapping[str, object], protocol: str, options: ScoringOptions = ScoringOptions()
+) -> OneStageScore | TwoStageScore:
+    """Score a scene's plans under a protocol (``one-stage`` or ``two-stage``)."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
+    return (score_one_stage if protocol == "one-stage" else score_two_stage)(scenario, plans, options)
 
 
 def _plan_end(frame: FrameScore, logged: np.ndarray) -> np.ndarray:

@@ -219,6 +219,15 @@ class AgentFrames:
         return np.hypot(self.vx[rows, first], self.vy[rows, first])
 
 
+def frames_from_snapshots(tracks, snapshots) -> AgentFrames:
+    """Per-step agent states (rows follow ``tracks``) stacked into frames: the one conversion."""
+    stack = {
+        name: np.stack([getattr(s, name) for s in snapshots], axis=1)
+        for name in ("x", "y", "heading", "vx", "vy", "valid")
+    }
+    return AgentFrames(ids=tracks.ids, agent_type=tracks.agent_type, length=tracks.length, width=tracks.width, **stack)
+
+
 def log_replay_frames(scenario: Scenario, start: int, num_frames: int) -> AgentFrames:
     """Logged tracks from ``start`` (frames past the log's end are invalid)."""
     t = scenario.tracks

@@ -39,6 +39,11 @@ class SuiteSpec:
         seed: Base seed; scene ``i``, attempt ``a`` uses ``seed * 10_000_000 + i * 100 + a``.
         types: Scene types, cycled over scene indices.
         description: One line for ``scenarios list``.
+        protocol: How NAVSIM scores the split this suite stands for, the default of every run on
+            it: ``one-stage`` (navtest: ``run_pdm_score_one_stage.py``) or ``two-stage`` (navhard:
+            ``run_pdm_score.py``). Pseudo mode only; closed loop always drives two stages.
+        traffic: The default traffic: ``log`` (NAVSIM's one-stage default, non-reactive) or
+            ``navsim-idm`` (NAVSIM's reactive IDM, which its two-stage script uses in both stages).
     """
 
     name: str
@@ -46,6 +51,8 @@ class SuiteSpec:
     seed: int
     types: tuple[ScenarioType, ...]
     description: str
+    protocol: str = "two-stage"
+    traffic: str = "log"
 
     def scene_type(self, index: int) -> ScenarioType:
         """Type of scene ``index``."""
@@ -72,12 +79,36 @@ SUITES: dict[str, SuiteSpec] = {
             1,
             ALL_TYPES + (_T.FOLLOWING, _T.LANE_CHANGE, _T.UNPROTECTED_LEFT_TURN, _T.CROSSING),
             "24 scenes, every type at least twice; ships with the repository",
+            # Two-stage with log replay: it exercises both stages on the shipped scenes, and it is
+            # how NAVSIM's own fixtures for these scenes were scored (tests/fixtures/navsim).
+            protocol="two-stage",
+            traffic="log",
         ),
-        SuiteSpec("navtrain", 2000, 2, ALL_TYPES, "training scenes, all types"),
-        SuiteSpec("navtest", 500, 3, ALL_TYPES, "test scenes, all types, seeds disjoint from navtrain"),
-        SuiteSpec("navhard", 200, 4, HARD_TYPES, "safety-critical types with their stage-2 variants"),
+        # Scored like navtest if scored at all: NAVSIM's navtrain is a training split.
+        SuiteSpec("navtrain", 2000, 2, ALL_TYPES, "training scenes, all types", protocol="one-stage"),
+        SuiteSpec(
+            "navtest", 500, 3, ALL_TYPES, "test scenes, all types, seeds disjoint from navtrain", protocol="one-stage"
+        ),
+        SuiteSpec(
+            "navhard",
+            200,
+            4,
+            HARD_TYPES,
+            "safety-critical types with their stage-2 variants",
+            protocol="two-stage",
+            traffic="navsim-idm",
+        ),
     )
 }
+
+
+def suite_defaults(name: str) -> tuple[str, str]:
+    """(protocol, traffic) a run on suite ``name`` gets unless it says otherwise.
+
+    A suite made outside this registry (a custom ``--root``) gets two-stage with log replay.
+    """
+    spec = SUITES.get(name)
+    return (spec.protocol, spec.traffic) if spec is not None else ("two-stage", "log")
 
 
 def suite_spec(name: str) -> SuiteSpec:

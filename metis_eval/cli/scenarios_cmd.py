@@ -68,9 +68,12 @@ def list_(
         if format == "json":
             typer.echo(json.dumps(rows, indent=1))
             return
-        table = Table("suite", "scenes", "available", "description")
+        table = Table("suite", "scenes", "available", "default protocol", "default traffic", "description")
         for row in rows:
-            table.add_row(row["suite"], str(row["num_scenes"]), "yes" if row["available"] else "no", row["description"])
+            available = "yes" if row["available"] else "no"
+            table.add_row(
+                row["suite"], str(row["num_scenes"]), available, row["protocol"], row["traffic"], row["description"]
+            )
         Console().print(table)
         return
     loaded = _load(suite, root)
@@ -98,7 +101,14 @@ def list_(
 def _suite_row(name: str, root: Path | None) -> dict:
     spec = suites.SUITES[name]
     available = (suites.suite_dir(name, root) / "manifest.json").exists()
-    return {"suite": name, "num_scenes": spec.num_scenes, "available": available, "description": spec.description}
+    return {
+        "suite": name,
+        "num_scenes": spec.num_scenes,
+        "available": available,
+        "protocol": spec.protocol,
+        "traffic": spec.traffic,
+        "description": spec.description,
+    }
 
 
 def _load(suite: str, root: Path | None) -> suites.Suite:

@@ -31,7 +31,21 @@ def score(
         list[str] | None, typer.Option("--agent-option", "-o", help="Agent option KEY=VALUE (repeatable).")
     ] = None,
     mode: Annotated[str, typer.Option(help="pseudo (NAVSIM one-shot) or closed-loop.")] = "closed-loop",
-    traffic: Annotated[str, typer.Option(help="log (replay) or reactive (IDM).")] = "log",
+    traffic: Annotated[
+        str | None,
+        typer.Option(
+            help="log (replay), navsim-idm (NAVSIM's reactive IDM) or reactive (our IDM drivers); "
+            "default: the suite's (navtest, mini: log; navhard: navsim-idm)."
+        ),
+    ] = None,
+    protocol: Annotated[
+        str | None,
+        typer.Option(
+            help="Pseudo mode: one-stage (navtest's) or two-stage (navhard's); default: the suite's. "
+            "Closed loop always drives two stages."
+        ),
+    ] = None,
+    lqr: Annotated[str, typer.Option(help="Tracker velocity fit: navsim (as NAVSIM runs) or corrected.")] = "navsim",
     out: Annotated[Path | None, typer.Option(help="Run directory (default: runs/<agent>-<suite>-<mode>).")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (or Ray actors).")] = 1,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per worker stepped in lockstep.")] = 8,
@@ -54,6 +68,8 @@ def score(
             suite=suite,
             mode=mode,
             traffic=traffic,
+            protocol=protocol,
+            lqr=lqr,
             checkpoint=str(checkpoint) if checkpoint is not None else None,
             agent_options=options,
             root=str(root) if root is not None else None,
@@ -66,9 +82,9 @@ def score(
         raise typer.BadParameter(str(err)) from None
     result = execute(config, execution, out or default_run_dir(config))
     if format == "json":
-        typer.echo(json.dumps(headline(result.summary, result), indent=1))
+        typer.echo(json.dumps(headline(result.summary, result, config), indent=1))
     else:
-        print_summary(result.summary, f"{agent} on {suite} ({mode}, {traffic} traffic)", result)
+        print_summary(result.summary, f"{agent} on {suite} ({config.label})", result)
     raise typer.Exit(0)
 
 
@@ -106,9 +122,12 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path):
     return result
 
 
-def headline(summary: dict[str, Any], result=None) -> dict[str, Any]:
-    """The JSON output: fractions in [0, 1]."""
-    out = {k: summary[k] for k in ("epdms", "pdms", "coverage", "num_scenes", "outcomes", "subscores")}
+def headline(summary: dict[str, Any], result=None, config: ScoreConfig | None = None) -> dict[str, Any]:
+    """The JSON output: fractions in [0, 1], labelled with what was run."""
+    out = {}
+    if config is not None:
+        out |= {"mode": config.mode, "protocol": config.protocol, "traffic": config.traffic, "lqr": config.lqr}
+    out |= {k: summary[k] for k in ("epdms", "pdms", "coverage", "num_scenes", "outcomes", "subscores")}
     out |= {k: summary[k] for k in ("stages", "by_type", "failed")}
     if result is not None:
         out |= {"run_dir": str(result.run_dir), "config_hash": result.config_hash, "resumed_scenes": result.skipped}

@@ -6,9 +6,11 @@ import dataclasses
 
 from metis_eval.sensors.bev import BevConfig
 from metis_eval.sensors.camera import CameraConfig
+from metrics.traffic import TRAFFIC_MODES
+from scenarios.kinematics import VELOCITY_FITS
 
 MODES = ("pseudo", "closed-loop")
-TRAFFIC = ("log", "reactive")
+TRAFFIC = TRAFFIC_MODES
 REWARDS = ("epdms", "progress", "none")
 TERMINATIONS = ("collision", "offroad", "red_light")
 
@@ -19,7 +21,9 @@ class EnvConfig:
 
     Attributes:
         mode: ``closed-loop`` (replan every ``replan_steps``) or ``pseudo`` (one 4 s plan, NAVSIM-style).
-        traffic: ``log`` (replay) or ``reactive`` (IDM drivers).
+        traffic: ``log`` (replay), ``navsim-idm`` (NAVSIM's reactive IDM) or ``reactive`` (this
+            project's IDM drivers, which follow their logged route and the lights).
+        lqr: The tracker's velocity fit, ``navsim`` (as NAVSIM runs it) or ``corrected``.
         replan_steps: Ticks (0.1 s) each plan is executed for in closed loop (5 = 0.5 s).
         camera: Front camera, or None for no images.
         bev: Bird's-eye raster, or None.
@@ -31,6 +35,7 @@ class EnvConfig:
 
     mode: str = "closed-loop"
     traffic: str = "log"
+    lqr: str = "navsim"
     replan_steps: int = 5
     camera: CameraConfig | None = dataclasses.field(default_factory=CameraConfig)
     bev: BevConfig | None = None
@@ -42,6 +47,7 @@ class EnvConfig:
         for name, value, allowed in (
             ("mode", self.mode, MODES),
             ("traffic", self.traffic, TRAFFIC),
+            ("lqr", self.lqr, VELOCITY_FITS),
             ("reward", self.reward, REWARDS),
         ):
             if value not in allowed:

@@ -28,9 +28,19 @@ from metrics.ego_area import compute_ego_area
 from metrics.map_metrics import drivable_area_compliance, traffic_light_compliance
 from metrics.registry import MetricInput
 from metrics.scoring import ScoringOptions, StageScore, score_frame, score_stage, simulate_from, validate_plan
-from metrics.world import FRAMES_V1, AgentFrames, ScoringWorld, ego_history, map_layers, red_lights
+from metrics.world import (
+    FRAMES_V1,
+    AgentFrames,
+    ScoringWorld,
+    ego_history,
+    frames_from_snapshots,
+    map_layers,
+    red_lights,
+)
 from scenarios.commands import command_at
 from scenarios.geometry import to_local
+from scenarios.kinematics import lqr_parameters
+from scenarios.navsim_idm import NavsimIdmTraffic
 from scenarios.reactive import AgentSnapshot, ReactiveTraffic, logged_snapshot
 from scenarios.scenario import Scenario, instruction_for
 from scenarios.types import SIM_DT, STAGE_STEPS, AgentType, LightState, SceneKind
@@ -48,6 +58,7 @@ class PlanRecord:
         issued_from: (11,) the state it was issued from.
         logged_start: Whether tracking starts NAVSIM-style (steering zeroed).
         info: What the agent attached.
+        lqr: The tracker's velocity fit it was executed with.
     """
 
     step: int
@@ -55,11 +66,13 @@ class PlanRecord:
     issued_from: np.ndarray
     logged_start: bool
     info: dict
+    lqr: str = "navsim"
 
     @functools.cached_property
     def states(self) -> np.ndarray:
         """(41, 11) the plan tracked for 4 s from where it was issued (for EC and recordings)."""
-        return simulate_from(self.issued_from, self.poses, logged_start=self.logged_start)
+        params = lqr_parameters(self.lqr)
+        return simulate_from(self.issued_from, self.poses, logged_start=self.logged_start, params=params)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -76,7 +89,8 @@ class SimState:
         agents: Agent states from ``start`` (rows follow ``scenario.tracks``), one snapshot per step.
         plans: Plans issued so far.
         history: (14, 11) ego states before the stage, for HC (None if unknown).
-        traffic: The reactive simulation (None for log replay); it must be at ``step``.
+        traffic: The reactive simulation (``ReactiveTraffic`` or ``NavsimIdmTraffic``; None for log
+            replay); it must be at ``step``.
         expert_log: The original scene's logged ego drive (privileged baselines follow it).
         stage: 1 or 2.
         done: Whether the stage has ended.
@@ -91,7 +105,7 @@ class SimState:
     agents: tuple[AgentSnapshot, ...]
     plans: tuple[PlanRecord, ...] = ()
     history: np.ndarray | None = None
-    traffic: ReactiveTraffic | None = None
+    traffic: ReactiveTraffic | NavsimIdmTraffic | None = None
     stage: int = 1
     expert_log: np.ndarray | None = None
     done: bool = False
@@ -159,10 +173,19 @@ def reset(
     valid = np.zeros(STAGE_STEPS + 1, dtype=bool)
     valid[0] = True
     agents = initial_agents or logged_snapshot(scenario, start)
-    traffic = ReactiveTraffic(scenario, start, agents) if config.traffic == "reactive" else None
+    traffic = _start_traffic(config.traffic, scenario, start, ego[0], agents)
     past = ego_history(scenario, start) if isinstance(history, str) else history
     log = scenario.ego.states if expert_log is None else expert_log
     return SimState(scenario, config, start, start, ego, valid, (agents,), (), past, traffic, stage, log)
+
+
+def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, agents: AgentSnapshot):
+    """The traffic simulation of a mode from ``start`` (None: the log replays)."""
+    if mode == "reactive":
+        return ReactiveTraffic(scenario, start, agents)
+    if mode == "navsim-idm":
+        return NavsimIdmTraffic(scenario, start, ego, agents)
+    return None
 
 
 def _advance_agents(state: SimState, ego_now: np.ndarray) -> AgentSnapshot:
@@ -190,7 +213,8 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
     # NAVSIM zeroes steering of a logged start; in closed loop the true state carries on.
     logged_start = pseudo or (state.step == state.start and not state.plans and state.stage == 1)
     ticks = STAGE_STEPS if pseudo else min(state.config.replan_steps, state.start + STAGE_STEPS - state.step)
-    tracked = simulate_from(state.ego_state, poses, logged_start=logged_start, steps=ticks)
+    params = lqr_parameters(state.config.lqr)
+    tracked = simulate_from(state.ego_state, poses, logged_start=logged_start, steps=ticks, params=params)
     ego, valid, agents = state.ego.copy(), state.ego_valid.copy(), list(state.agents)
     current = state
     for k in range(1, ticks + 1):
@@ -199,7 +223,7 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
         ego[row], valid[row] = tracked[k], True
         agents.append(snapshot)
         current = dataclasses.replace(current, step=current.step + 1)
-    record = PlanRecord(state.step, poses, state.ego_state.copy(), logged_start, dict(info or {}))
+    record = PlanRecord(state.step, poses, state.ego_state.copy(), logged_start, dict(info or {}), state.config.lqr)
     new = dataclasses.replace(current, ego=ego, ego_valid=valid, agents=tuple(agents), plans=(*state.plans, record))
     events = detect_events(new, since=state.step) if state.config.events else {}
     reward, subscores = plan_reward(state, new, poses)
@@ -214,13 +238,8 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
 
 def agent_frames(state: SimState, num_frames: int = FRAMES_V1) -> AgentFrames:
     """The agents of the stage so far as scorer frames (frames after now hold the last state)."""
-    t = state.scenario.tracks
     snaps = list(state.agents) + [state.agents[-1]] * (num_frames - len(state.agents))
-    stack = {
-        name: np.stack([getattr(s, name) for s in snaps[:num_frames]], axis=1)
-        for name in ("x", "y", "heading", "vx", "vy", "valid")
-    }
-    return AgentFrames(ids=t.ids, agent_type=t.agent_type, length=t.length, width=t.width, **stack)
+    return frames_from_snapshots(state.scenario.tracks, snaps[:num_frames])
 
 
 def detect_events(state: SimState, since: int) -> dict[str, Any]:
@@ -268,7 +287,7 @@ def plan_reward(before: SimState, after: SimState, poses: np.ndarray) -> tuple[f
         _anchored(before),
         poses,
         start=before.step,
-        options=ScoringOptions(human_filter="off", traffic=_cv_policy(before)),
+        options=ScoringOptions(human_filter="off", traffic=_cv_policy(before), lqr=before.config.lqr),
     )
     return frame.epdms, frame.subscores
 
@@ -286,7 +305,7 @@ def _anchored(state: SimState) -> Scenario:
 def _cv_policy(state: SimState):
     # The config, not the live traffic handle, decides: a recording re-scored without the
     # simulation must pick the same policy.
-    if state.config.traffic != "reactive":
+    if state.config.traffic == "log":
         return None
 
     def policy(scenario, start, ego_states):

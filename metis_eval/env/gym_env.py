@@ -57,7 +57,7 @@ class LogReplayEnv(gym.Env):
         scenario: Default scene (object, path or id); default the first scene of ``suite``.
         suite: Suite used when no scenario is given.
         mode: ``closed-loop`` or ``pseudo``.
-        traffic: ``log`` or ``reactive``.
+        traffic: ``log``, ``navsim-idm`` (NAVSIM's reactive IDM) or ``reactive`` (this project's drivers).
         stage: 1 (from the scene's current time) or 2 (from t = 4 s: the expert's state in
             closed loop, stage-2 variant ``variant`` in pseudo mode).
         camera: Front camera settings (None: no camera).

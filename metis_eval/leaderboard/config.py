@@ -11,7 +11,20 @@ from typing import Any
 
 from metis_eval.runs.config import Execution, ScoreConfig
 
-_TOP = {"name", "out", "suites", "modes", "traffic", "num_scenes", "root", "record", "execution", "entries"}
+_TOP = {
+    "name",
+    "out",
+    "suites",
+    "modes",
+    "traffic",
+    "protocol",
+    "lqr",
+    "num_scenes",
+    "root",
+    "record",
+    "execution",
+    "entries",
+}
 _ENTRY = {"name", "agent", "checkpoint", "options", "note"}
 _EXECUTION = {"workers", "batch_size", "backend", "address", "threads"}
 
@@ -48,7 +61,9 @@ class Leaderboard:
         out: Output directory.
         suites: Suites to score on.
         modes: ``pseudo`` and/or ``closed-loop``.
-        traffic: ``log`` or ``reactive``.
+        traffic: ``log``, ``navsim-idm`` or ``reactive``; None: each suite's default.
+        protocol: ``one-stage`` or ``two-stage`` for pseudo cells; None: each suite's default.
+        lqr: The tracker's velocity fit (``navsim`` or ``corrected``).
         num_scenes: First N scenes of each suite (None: all).
         root: Where suites live.
         record: Write MCAPs.
@@ -60,7 +75,9 @@ class Leaderboard:
     out: Path
     suites: tuple[str, ...]
     modes: tuple[str, ...]
-    traffic: str
+    traffic: str | None
+    protocol: str | None
+    lqr: str
     num_scenes: int | None
     root: str | None
     record: bool
@@ -78,6 +95,8 @@ class Leaderboard:
                         suite=suite,
                         mode=mode,
                         traffic=self.traffic,
+                        protocol=self.protocol if mode == "pseudo" else None,
+                        lqr=self.lqr,
                         checkpoint=entry.checkpoint,
                         agent_options=entry.options,
                         root=self.root,
@@ -156,7 +175,9 @@ def load_leaderboard(path: str | os.PathLike) -> Leaderboard:
             out=out,
             suites=tuple(suites),
             modes=tuple(modes),
-            traffic=data.get("traffic", "log"),
+            traffic=data.get("traffic"),
+            protocol=data.get("protocol"),
+            lqr=data.get("lqr", "navsim"),
             num_scenes=data.get("num_scenes"),
             root=data.get("root"),
             record=bool(data.get("record", True)),

@@ -42,6 +42,11 @@ def groups(cells: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dict[s
     return out
 
 
+def heading(suite: str, rows: Sequence[dict[str, Any]]) -> str:
+    """A table's title: the suite and how it was run (mode, protocol, traffic)."""
+    return f"{suite}, {rows[0].get('label', rows[0]['mode'])}"
+
+
 def _best(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
     fair = [cell_values(c) for c in rows if not c["oracle"]]
     return {k: max(v[k] for v in fair) for k in COLUMNS} if fair else {}
@@ -77,9 +82,9 @@ def _markdown_cells(row: list[tuple[str, bool]]) -> list[str]:
 def markdown(name: str, cells: Sequence[dict[str, Any]]) -> str:
     """The leaderboard as markdown tables, one per suite and mode."""
     lines = [f"# {name}", ""]
-    for (suite, mode), rows in groups(cells).items():
+    for (suite, _), rows in groups(cells).items():
         best = _best(rows)
-        lines += [f"## {suite}, {mode}", "", "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+        lines += [f"## {heading(suite, rows)}", "", "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
         lines += ["| " + " | ".join(_markdown_cells(table_row(c, best))) + " |" for c in rows]
         lines.append("")
     lines += _notes(cells)
@@ -113,12 +118,14 @@ def write_csv(path: Path, cells: Sequence[dict[str, Any]]) -> None:
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
-            ["entry", "agent", "suite", "mode", "oracle", "num_scenes", "coverage", "ci_low", "ci_high", *COLUMNS]
+            ["entry", "agent", "suite", "mode", "protocol", "traffic", "oracle", "num_scenes", "coverage"]
+            + ["ci_low", "ci_high", *COLUMNS]
         )
         for c in cells:
             values = cell_values(c)
             writer.writerow(
-                [c["entry"], c["agent"], c["suite"], c["mode"], c["oracle"], c["summary"]["num_scenes"]]
+                [c["entry"], c["agent"], c["suite"], c["mode"], c.get("protocol", ""), c.get("traffic", "")]
+                + [c["oracle"], c["summary"]["num_scenes"]]
                 + [f"{c['summary']['coverage']:.6f}", f"{c['ci'][0]:.6f}", f"{c['ci'][1]:.6f}"]
                 + [f"{values[k]:.6f}" for k in COLUMNS]
             )
@@ -139,7 +146,7 @@ def plots(cells: Sequence[dict[str, Any]]) -> list[tuple[str, str]]:
     import numpy as np
 
     out = []
-    for (suite, mode), rows in groups(cells).items():
+    for (suite, _), rows in groups(cells).items():
         fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1, 2, 2]}, layout="constrained")
         names = [_label(c) for c in rows]
         epdms = np.array([100 * c["summary"]["epdms"] for c in rows])
@@ -161,8 +168,8 @@ def plots(cells: Sequence[dict[str, Any]]) -> list[tuple[str, str]]:
         axes[2].set_yticks(range(len(rows)), names, fontsize=7)
         axes[2].set_title("EPDMS per scenario type", fontsize=9)
         fig.colorbar(image, ax=axes[2])
-        fig.suptitle(f"{suite}, {mode}")
-        out.append((f"{suite}, {mode}", _png(fig)))
+        fig.suptitle(heading(suite, rows))
+        out.append((heading(suite, rows), _png(fig)))
         plt.close(fig)
     return out
 
@@ -183,9 +190,9 @@ STYLE = (
 def write_html(path: Path, name: str, cells: Sequence[dict[str, Any]]) -> None:
     """A self-contained page: the tables, the notes and the plots inline."""
     body = [f"<h1>{html.escape(name)}</h1>"]
-    for (suite, mode), rows in groups(cells).items():
+    for (suite, _), rows in groups(cells).items():
         best = _best(rows)
-        body.append(f"<h2>{html.escape(suite)}, {html.escape(mode)}</h2><table>")
+        body.append(f"<h2>{html.escape(heading(suite, rows))}</h2><table>")
         body.append("<tr>" + "".join(f"<th>{h}</th>" for h in HEADER) + "</tr>")
         body += [_html_cells(table_row(c, best)) for c in rows]
         body.append("</table>")

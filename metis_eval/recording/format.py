@@ -51,6 +51,7 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
                 "suite": _STR,
                 "mode": _STR,
                 "traffic": _STR,
+                "protocol": _STR,
                 "agent": _STR,
                 "agent_options": _OBJ,
                 "checkpoint_sha256": _STR,

@@ -151,10 +151,12 @@ class McapRecorder:
             "suite": self.suite,
             "mode": options.mode,
             "traffic": options.traffic,
+            "protocol": options.protocol,
             "agent": str(agent.name),
             "agent_options": jsonable(self.agent_options),
             "checkpoint_sha256": str(getattr(agent, "checkpoint_sha256", "") or ""),
-            "options": {"human_filter": options.human_filter},  # batch size and workers never change scores
+            # batch size and workers never change scores; these do
+            "options": {"human_filter": options.human_filter, "lqr": options.lqr},
             "started_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }
         path = recording_path(self.out_dir, scenario.id, options.mode)

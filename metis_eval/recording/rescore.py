@@ -18,8 +18,9 @@ from metis_eval.env import core
 from metis_eval.env.config import EnvConfig
 from metis_eval.recording.reader import Recording, StageStart, StepRecord
 from metis_eval.rollout import RolloutOptions, StageResult, pseudo_result, score_terminated
-from metrics.scoring import ScoringOptions, StageScore, score_two_stage, simulate_from
-from metrics.traffic import reactive_policy
+from metrics.aggregate import closed_loop_scene
+from metrics.scoring import ScoringOptions, StageScore, score_pseudo, simulate_from
+from scenarios.kinematics import lqr_parameters
 from scenarios.types import STAGE_STEPS
 
 
@@ -75,11 +76,21 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
+def rollout_options(recording: Recording) -> RolloutOptions:
+    """The rollout options the recording was made with (what changes scores)."""
+    header = recording.header
+    return RolloutOptions(
+        mode=recording.mode,
+        traffic=header["traffic"],
+        protocol=header["protocol"],
+        human_filter=header["options"]["human_filter"],
+        lqr=header["options"]["lqr"],
+    )
+
+
 def scoring_options(recording: Recording) -> ScoringOptions:
     """The scoring options the recorded rollout used."""
-    header = recording.header
-    traffic = reactive_policy if header["traffic"] == "reactive" else None
-    return ScoringOptions(human_filter=header["options"].get("human_filter", "post_fix"), traffic=traffic)
+    return rollout_options(recording).scoring
 
 
 def rescore(recording: Recording) -> Rescored:
@@ -104,10 +115,8 @@ def _rescore_pseudo(recording: Recording, compare: _Compare) -> tuple[float | No
         compare.value("result.epdms of an unscored scene", result["epdms"], 0.0)
         return None, None
     plans = {f.key: f.plan for f in recording.frames}
-    options = RolloutOptions(
-        mode="pseudo", traffic=recording.header["traffic"], human_filter=scoring_options(recording).human_filter
-    )
-    scored = score_two_stage(recording.scenario, plans, options.scoring)
+    options = rollout_options(recording)
+    scored = score_pseudo(recording.scenario, plans, options.protocol, options.scoring)
     for frame in recording.frames:
         again = scored.frames[frame.key]
         compare.value(f"frame {frame.key} epdms", frame.epdms, float(again.epdms))
@@ -143,14 +152,16 @@ def _rescore_closed_loop(recording: Recording, compare: _Compare) -> tuple[float
         return None, None
     one, two = stage_scores
     stages = [StageResult(1, one.epdms, one.pdms, one.subscores), StageResult(2, two.epdms, two.pdms, two.subscores)]
-    _compare_result(compare, result, one.epdms * two.epdms, one.pdms, stages)
-    return one.epdms * two.epdms, one.pdms
+    scene = closed_loop_scene(one.epdms, two.epdms)
+    _compare_result(compare, result, scene, one.pdms, stages)
+    return scene, one.pdms
 
 
 def _env_config(data: dict[str, Any]) -> EnvConfig:
     return EnvConfig(
         mode=data["mode"],
         traffic=data["traffic"],
+        lqr=data["lqr"],
         replan_steps=int(data["replan_steps"]),
         camera=None,
         bev=None,
@@ -190,12 +201,17 @@ def _replay_step(state: core.SimState, record: StepRecord, compare: _Compare) ->
     compare.value(f"{where}: issue step", record.step, state.step)
     compare.array(f"{where}: issued_from", record.issued_from, state.ego_state)
     ticks = len(record.ego)
-    tracked = simulate_from(record.issued_from, record.plan, logged_start=record.logged_start, steps=ticks)
+    params = lqr_parameters(state.config.lqr)
+    tracked = simulate_from(
+        record.issued_from, record.plan, logged_start=record.logged_start, steps=ticks, params=params
+    )
     compare.array(f"{where}: driven ego ticks vs re-tracked plan", record.ego, tracked[1 : ticks + 1])
     ego, valid = state.ego.copy(), state.ego_valid.copy()
     rows = slice(state.step - state.start + 1, state.step - state.start + 1 + ticks)
     ego[rows], valid[rows] = record.ego, True
-    plan = core.PlanRecord(record.step, record.plan, record.issued_from, record.logged_start, record.plan_info)
+    plan = core.PlanRecord(
+        record.step, record.plan, record.issued_from, record.logged_start, record.plan_info, state.config.lqr
+    )
     after = dataclasses.replace(
         state,
         step=state.step + ticks,

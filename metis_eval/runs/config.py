@@ -11,6 +11,9 @@ from typing import Any
 
 from metis_eval import __version__
 from metis_eval.env.config import MODES, TRAFFIC
+from metrics.scoring import PROTOCOLS
+from scenarios.kinematics import VELOCITY_FITS
+from scenarios.suites import suite_defaults
 
 BACKENDS = ("local", "ray")
 
@@ -46,7 +49,10 @@ class ScoreConfig:
         suite: Suite name.
         root: Where suites live (default: the usual lookup).
         mode: ``pseudo`` or ``closed-loop``.
-        traffic: ``log`` or ``reactive``.
+        traffic: ``log``, ``navsim-idm`` or ``reactive``; None: the suite's default.
+        protocol: ``one-stage`` or ``two-stage`` (pseudo mode); None: the suite's default in pseudo
+            mode, ``two-stage`` in closed loop (which always drives both stages).
+        lqr: The tracker's velocity fit, ``navsim`` (as NAVSIM runs it) or ``corrected``.
         human_filter: ``post_fix``, ``pre_fix`` or ``off``.
         num_scenes: Score only the first N scenes of the suite (None: all).
         record: Write an MCAP per scene.
@@ -57,7 +63,9 @@ class ScoreConfig:
     agent: str
     suite: str = "mini"
     mode: str = "closed-loop"
-    traffic: str = "log"
+    traffic: str | None = None
+    protocol: str | None = None
+    lqr: str = "navsim"
     checkpoint: str | None = None
     agent_options: tuple[tuple[str, Any], ...] = ()
     root: str | None = None
@@ -70,12 +78,31 @@ class ScoreConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {MODES}, found {self.mode!r}")
+        protocol, traffic = suite_defaults(self.suite)
+        if self.mode == "closed-loop":
+            protocol = "two-stage"
+            if self.protocol not in (None, "two-stage"):
+                raise ValueError(f"protocol: closed loop always drives two stages, found {self.protocol!r}")
+        # Frozen: the defaults are resolved once, so the config hash names what really ran.
+        object.__setattr__(self, "protocol", self.protocol or protocol)
+        object.__setattr__(self, "traffic", self.traffic or traffic)
         if self.traffic not in TRAFFIC:
             raise ValueError(f"traffic: expected one of {TRAFFIC}, found {self.traffic!r}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {self.protocol!r}")
+        if self.lqr not in VELOCITY_FITS:
+            raise ValueError(f"lqr: expected one of {VELOCITY_FITS}, found {self.lqr!r}")
         if self.num_scenes is not None and self.num_scenes < 1:
             raise ValueError(f"num_scenes: expected at least 1, found {self.num_scenes}")
         if not self.step_timeout > 0:
             raise ValueError(f"step_timeout: expected seconds > 0, found {self.step_timeout}")
+
+    @property
+    def label(self) -> str:
+        """How tables name what was run: mode, protocol (pseudo) and traffic."""
+        how = f"pseudo, {self.protocol}" if self.mode == "pseudo" else "closed loop"
+        lqr = "" if self.lqr == "navsim" else f", {self.lqr} LQR"
+        return f"{how}, {self.traffic} traffic{lqr}"
 
     @property
     def options(self) -> dict[str, Any]:
@@ -94,6 +121,8 @@ class ScoreConfig:
             "suite": self.suite,
             "mode": self.mode,
             "traffic": self.traffic,
+            "protocol": self.protocol,
+            "lqr": self.lqr,
             "human_filter": self.human_filter,
             "evaluator_version": __version__,
         }

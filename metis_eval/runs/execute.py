@@ -107,6 +107,7 @@ def row_for(identity: RunIdentity, result: SceneResult, scenario_hash: str, reco
         suite=config.suite,
         mode=config.mode,
         traffic=config.traffic,
+        protocol=config.protocol,
         outcome=result.outcome,
         error=result.error,
         epdms=float(result.epdms),
@@ -128,6 +129,8 @@ def run_chunk(agent, identity: RunIdentity, suite: Suite, task: Task, run_dir: P
     options = RolloutOptions(
         mode=config.mode,
         traffic=config.traffic,
+        protocol=config.protocol,
+        lqr=config.lqr,
         human_filter=config.human_filter,
         batch_size=max(1, len(task.scene_ids)),
         step_timeout=config.step_timeout,
@@ -156,7 +159,8 @@ def run_chunk(agent, identity: RunIdentity, suite: Suite, task: Task, run_dir: P
 
 def lost_rows(identity: RunIdentity, suite: Suite, task: Task, why: str) -> list[SceneRow]:
     """``sim_error`` rows for scenes whose worker died on every attempt."""
-    options = RolloutOptions(mode=identity.config.mode, traffic=identity.config.traffic)
+    config = identity.config
+    options = RolloutOptions(mode=config.mode, traffic=config.traffic, protocol=config.protocol, lqr=config.lqr)
     rows = []
     for scene_id in task.scene_ids:
         try:

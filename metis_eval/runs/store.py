@@ -15,7 +15,7 @@ import sqlite3
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: rows carry the protocol
 DB_NAME = "results.sqlite"
 
 _COLUMNS = (
@@ -28,6 +28,7 @@ _COLUMNS = (
     "suite",
     "mode",
     "traffic",
+    "protocol",
     "outcome",
     "error",
     "epdms",
@@ -51,7 +52,7 @@ class SceneRow:
         scenario_type: Its type tag.
         scenario_hash: Content hash of the scene that was driven ('' if it could not be read).
         checkpoint_sha256: Weights digest ('' for agents without weights).
-        agent, suite, mode, traffic: What ran.
+        agent, suite, mode, traffic, protocol: What ran.
         outcome: Typed outcome (``scored`` or a failure kind).
         error: The failure message ('' when scored).
         epdms, pdms: Scene scores (0 unless scored).
@@ -71,6 +72,7 @@ class SceneRow:
     suite: str
     mode: str
     traffic: str
+    protocol: str
     outcome: str
     error: str
     epdms: float
