@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from metrics.world import AgentFrames
+from scenarios.logs import Tracks
 from scenarios.scenario import Scenario
 from scenarios.types import PLAN_POSES
 
@@ -44,7 +44,7 @@ class Privileged:
     scenario: Scenario
     step: int
     ego_state: np.ndarray
-    frames: AgentFrames
+    frames: Tracks
     expert_log: np.ndarray
 
 

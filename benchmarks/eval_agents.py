@@ -4,6 +4,9 @@ Usage: python benchmarks/eval_agents.py --suite navtest --mode closed-loop --age
 
 Every scene counts: a scene that fails is 0 in the mean and is listed. ``--num`` scores only
 the first scenes. Agent options go as ``name:key=value,key=value`` (e.g. ``metis:steps=2``).
+With two or more agents, the per-scene EPDMS difference of every agent against the first is
+printed with its 95% paired bootstrap interval (the same helper as the leaderboard's intervals).
+Traffic and protocol default to the suite's (``--traffic``, ``--protocol`` override them).
 """
 
 from __future__ import annotations
@@ -18,7 +21,10 @@ os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 from agents import make_agent
 from metis_eval.rollout import HEADLINE, RolloutOptions, run_scenes
-from scenarios.suites import load_suite
+from metis_eval.runs.summary import bootstrap_ci
+from metrics.scoring import PROTOCOLS
+from metrics.traffic import TRAFFIC_MODES
+from scenarios.suites import load_suite, suite_defaults
 
 
 def parse_agent(spec: str):
@@ -35,17 +41,23 @@ def main() -> None:
     parser.add_argument("--suite", default="navtest")
     parser.add_argument("--root", default=None)
     parser.add_argument("--mode", default="closed-loop", choices=["pseudo", "closed-loop"])
-    parser.add_argument("--traffic", default="log", choices=["log", "reactive"])
+    parser.add_argument("--traffic", default=None, choices=TRAFFIC_MODES)
+    parser.add_argument("--protocol", default=None, choices=PROTOCOLS)
     parser.add_argument("--agents", nargs="+", default=["metis", "constant_velocity"])
     parser.add_argument("--num", type=int, default=None)
     parser.add_argument("--batch", type=int, default=8)
     args = parser.parse_args()
     suite = load_suite(args.suite, args.root)
     scenes = [suite.load(sid) for sid in suite.scene_ids[: args.num]]
-    options = RolloutOptions(mode=args.mode, traffic=args.traffic, batch_size=args.batch)
-    print(f"# {args.suite} ({len(scenes)} scenes), {args.mode}, {args.traffic} traffic")
+    protocol, traffic = suite_defaults(args.suite)
+    protocol = "two-stage" if args.mode == "closed-loop" else args.protocol or protocol
+    traffic = args.traffic or traffic
+    options = RolloutOptions(mode=args.mode, traffic=traffic, protocol=protocol, batch_size=args.batch)
+    how = "closed loop" if args.mode == "closed-loop" else f"pseudo, {protocol}"
+    print(f"# {args.suite} ({len(scenes)} scenes), {how}, {traffic} traffic")
     print("| agent | EPDMS | coverage | stage 1 | stage 2 | PDMS | " + " | ".join(HEADLINE) + " | s/scene |")
     print("|---|" + "---|" * (6 + len(HEADLINE)))
+    per_scene = {}
     for spec in args.agents:
         name, opts = parse_agent(spec)
         agent = make_agent(name, **opts)
@@ -53,19 +65,30 @@ def main() -> None:
         results = run_scenes(agent, scenes, options)
         wall = (time.perf_counter() - start) / len(scenes)
         scored = [r for r in results if r.scored]
-        epdms = np.mean([r.epdms if r.scored else 0.0 for r in results])
+        per_scene[spec] = np.array([r.epdms if r.scored else 0.0 for r in results])
+        epdms = per_scene[spec].mean()
+        low, high = bootstrap_ci(per_scene[spec])
         pdms = np.mean([r.pdms if r.scored else 0.0 for r in results])
         s1 = np.mean([r.stages[0].epdms for r in scored]) if scored else 0.0
         s2 = np.mean([r.stages[1].epdms for r in scored if len(r.stages) > 1]) if scored else 0.0
         subs = [np.mean([r.subscores.get(k, np.nan) for r in scored]) for k in HEADLINE]
         print(
-            f"| {agent.name} ({spec}) | {epdms:.3f} | {len(scored)}/{len(results)} | {s1:.3f} | {s2:.3f} | "
+            f"| {agent.name} ({spec}) | {epdms:.3f} [{low:.3f}, {high:.3f}] | {len(scored)}/{len(results)} | "
+            f"{s1:.3f} | {s2:.3f} | "
             f"{pdms:.3f} | " + " | ".join(f"{v:.3f}" for v in subs) + f" | {wall:.2f} |",
             flush=True,
         )
         for r in results:
             if not r.scored:
                 print(f"  - {r.scene_id}: {r.outcome}: {r.error}")
+    first = args.agents[0]
+    for spec in args.agents[1:]:
+        diff = per_scene[first] - per_scene[spec]
+        low, high = bootstrap_ci(diff)
+        print(
+            f"paired difference {first} - {spec}: {diff.mean():+.3f} "
+            f"[95% CI {low:+.3f}, {high:+.3f}] over {diff.size} scenes"
+        )
 
 
 if __name__ == "__main__":

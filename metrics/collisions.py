@@ -10,7 +10,8 @@ import numpy as np
 import shapely
 
 from metrics.registry import METRICS, MetricInput, MetricResult, none_found
-from metrics.world import AgentFrames, ego_corners
+from metrics.world import ego_corners
+from scenarios.logs import Tracks
 from scenarios.types import AgentType
 
 STOPPED_SPEED = 0.05  # m/s, ego and track (nuplan v1.2)
@@ -23,7 +24,7 @@ STOPPED_EGO, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL = range(5)
 COLLISION_TYPES = ("stopped_ego", "stopped_track", "active_rear", "active_front", "active_lateral")
 
 
-def overlaps(ego_corners_: np.ndarray, ego_frames: np.ndarray, frames: AgentFrames) -> tuple[np.ndarray, np.ndarray]:
+def overlaps(ego_corners_: np.ndarray, ego_frames: np.ndarray, frames: Tracks) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (ego box index, agent row) whose boxes intersect (touching counts) in the same frame.
 
     A vectorised bounding-circle test picks candidate pairs; shapely decides each candidate
@@ -180,5 +181,5 @@ def time_to_collision(inputs: MetricInput) -> MetricResult:
 )
 def time_to_collision_v1(inputs: MetricInput) -> MetricResult:
     """TTC (v1): every step, agents observed 0.9 s past the horizon."""
-    last = min(inputs.states.shape[1] - 1, inputs.world.frames.num_frames - 1 - max(TTC_OFFSETS))
+    last = min(inputs.states.shape[1] - 1, inputs.world.frames.num_steps - 1 - max(TTC_OFFSETS))
     return _ttc(inputs, last)

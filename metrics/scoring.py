@@ -32,9 +32,7 @@ from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
 from metrics.traffic import TrafficPolicy
 from metrics.world import (
     FRAMES_V1,
-    AgentFrames,
     ScoringWorld,
-    log_replay_frames,
     red_lights,
     remove_initial_overlaps,
     scoring_world,
@@ -49,6 +47,7 @@ from scenarios.kinematics import (
     simulate_reference,
     tracking_start_state,
 )
+from scenarios.logs import Tracks
 from scenarios.scenario import Scenario
 from scenarios.types import PLAN_POSES, LightState, SceneKind
 
@@ -163,14 +162,14 @@ def _columns(results, index: int, names) -> dict[str, float]:
     return {name: float(results[name].value[index]) for name in names}
 
 
-def _traffic_frames(scenario: Scenario, start: int, states: np.ndarray, options: ScoringOptions) -> AgentFrames | None:
+def _traffic_frames(scenario: Scenario, start: int, states: np.ndarray, options: ScoringOptions) -> Tracks | None:
     if options.traffic is None:
         return None
     return options.traffic(scenario, start, states)
 
 
 def reference_plan(
-    scenario: Scenario, start: int, ego_state: np.ndarray, frames: AgentFrames, options: ScoringOptions
+    scenario: Scenario, start: int, ego_state: np.ndarray, frames: Tracks, options: ScoringOptions
 ) -> PdmResult:
     """PDM-Closed from ``ego_state`` at log step ``start`` among the objects of frame 0 of ``frames``.
 
@@ -213,7 +212,7 @@ def score_frame(
     start = scenario.current_index if start is None else start
     logged = scenario.ego.states[start]
     if reference is None:
-        reference = reference_plan(scenario, start, logged, log_replay_frames(scenario, start, 1), options)
+        reference = reference_plan(scenario, start, logged, scenario.tracks.window(start, 1), options)
     agent_states = simulate_plans(plan[None], logged, params=options.lqr_params)
     frames = _traffic_frames(scenario, start, agent_states[0], options)
     world = scoring_world(scenario, start, frames=frames, layers=reference.context.layers)
@@ -481,7 +480,7 @@ def score_stage(
     scenario: Scenario,
     start: int,
     executed: np.ndarray,
-    frames: AgentFrames,
+    frames: Tracks,
     *,
     history: np.ndarray | None,
     plan_states: list[np.ndarray],
@@ -504,7 +503,7 @@ def score_stage(
     executed = np.asarray(executed, dtype=np.float64)
     reference = reference_plan(scenario, start, executed[0], frames, options)
     layers = reference.context.layers
-    world = ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_frames), executed[0], history)
+    world = ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_steps), executed[0], history)
     reference_states = _reference_states(reference, executed[0], options)
     states = np.concatenate([reference_states[None], executed[None]])
     results, _ = score_proposals(states, world, ALL_METRICS)
@@ -535,7 +534,7 @@ def _logged_human_stage(
     if start + 40 >= scenario.num_steps or not scenario.ego.valid[start : start + 41].all():
         return None
     states = scenario.ego.states[start : start + 41][None]
-    frames = remove_initial_overlaps(log_replay_frames(scenario, start, FRAMES_V1), states[0, 0])
+    frames = remove_initial_overlaps(scenario.tracks.window(start, FRAMES_V1), states[0, 0])
     world = scoring_world(scenario, start, frames=frames, history=None, layers=reference.context.layers)
     results, _ = score_proposals(states, world, V2_METRICS)
     return _columns(results, 0, V2_METRICS)

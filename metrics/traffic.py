@@ -16,7 +16,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from metrics.world import FRAMES_V1, AgentFrames, frames_from_snapshots
+from metrics.world import FRAMES_V1
+from scenarios.logs import Tracks
 from scenarios.navsim_idm import navsim_idm_rollout
 from scenarios.reactive import reactive_rollout
 from scenarios.scenario import Scenario
@@ -24,20 +25,18 @@ from scenarios.scenario import Scenario
 TRAFFIC_MODES = ("log", "reactive", "navsim-idm")
 """Traffic modes, as the CLI, configs, tables and recordings name them."""
 
-TrafficPolicy = Callable[[Scenario, int, np.ndarray], AgentFrames]
+TrafficPolicy = Callable[[Scenario, int, np.ndarray], Tracks]
 """(scenario, start step, (41, 11) ego states) -> agent frames; reactive traffic reacts to the ego."""
 
 
-def reactive_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> AgentFrames:
+def reactive_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> Tracks:
     """This project's reactive drivers reacting to ``ego_states`` (41, 11) from log step ``start``, 50 frames."""
-    snapshots = reactive_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
-    return frames_from_snapshots(scenario.tracks, snapshots)
+    return reactive_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
 
 
-def navsim_idm_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> AgentFrames:
+def navsim_idm_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> Tracks:
     """NAVSIM's reactive IDM reacting to ``ego_states`` (41, 11) from log step ``start``, 50 frames."""
-    snapshots = navsim_idm_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
-    return frames_from_snapshots(scenario.tracks, snapshots)
+    return navsim_idm_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
 
 
 _POLICIES: dict[str, TrafficPolicy | None] = {"log": None, "reactive": reactive_policy, "navsim-idm": navsim_idm_policy}

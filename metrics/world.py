@@ -1,7 +1,8 @@
 """What a scoring call needs about the world (NAVSIM's "metric cache").
 
 - :class:`MapLayers`: shapely polygons and STRtrees of a map and route, built once per scene;
-- :class:`AgentFrames`: background boxes at every scored frame (from a traffic policy);
+- background boxes at every scored frame are :class:`scenarios.logs.Tracks` (a window of the
+  log, or a traffic policy's frames);
 - :class:`ScoringWorld`: both, plus red-light states, the ego's logged start and history.
 
 NAVSIM holds 2 Hz logs and interpolates agents and lights to 10 Hz; our logs are 10 Hz, so
@@ -19,6 +20,7 @@ import shapely
 
 from metrics.pdm.graph import road_graph
 from scenarios.geometry import box_corners
+from scenarios.logs import Tracks
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route, Scenario
 from scenarios.types import EGO, SIM_DT, LightState
@@ -151,107 +153,7 @@ def _object_array(items: list) -> np.ndarray:
     return out
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class AgentFrames:
-    """Background boxes at every scored frame (frame 0 is the scoring start).
-
-    Attributes:
-        ids: (A,) int64 track ids.
-        agent_type: (A,) int8 :class:`~scenarios.types.AgentType` values.
-        length: (A,) box length in m.
-        width: (A,) box width in m.
-        x: (A, F) centre x in m.
-        y: (A, F) centre y in m.
-        heading: (A, F) heading in rad.
-        vx: (A, F) world velocity x in m/s.
-        vy: (A, F) world velocity y in m/s.
-        valid: (A, F) bool presence.
-    """
-
-    ids: np.ndarray
-    agent_type: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    heading: np.ndarray
-    vx: np.ndarray
-    vy: np.ndarray
-    valid: np.ndarray
-
-    @property
-    def num_frames(self) -> int:
-        """Number of frames."""
-        return int(self.valid.shape[1])
-
-    @property
-    def num_agents(self) -> int:
-        """Number of agents."""
-        return int(self.ids.shape[0])
-
-    def without(self, rows: np.ndarray) -> AgentFrames:
-        """The same frames with agents at ``rows`` removed from every frame."""
-        keep = np.ones(self.num_agents, dtype=bool)
-        keep[rows] = False
-        return AgentFrames(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
-
-    @functools.cached_property
-    def corners(self) -> np.ndarray:
-        """(A, F, 4, 2) box corners."""
-        return box_corners(self.x, self.y, self.heading, self.length[:, None], self.width[:, None])
-
-    @functools.cached_property
-    def polygons(self) -> np.ndarray:
-        """(A, F) shapely boxes (None where invalid)."""
-        return np.where(self.valid, shapely.polygons(self.corners), None)
-
-    @functools.cached_property
-    def first_seen(self) -> np.ndarray:
-        """(A,) first valid frame of each agent (-1 if never valid)."""
-        seen = self.valid.any(axis=1)
-        return np.where(seen, np.argmax(self.valid, axis=1), -1)
-
-    @functools.cached_property
-    def initial_speed(self) -> np.ndarray:
-        """(A,) speed at first appearance: NAVSIM judges a track by its first observation."""
-        rows = np.arange(self.num_agents)
-        first = np.maximum(self.first_seen, 0)
-        return np.hypot(self.vx[rows, first], self.vy[rows, first])
-
-
-def frames_from_snapshots(tracks, snapshots) -> AgentFrames:
-    """Per-step agent states (rows follow ``tracks``) stacked into frames: the one conversion."""
-    stack = {
-        name: np.stack([getattr(s, name) for s in snapshots], axis=1)
-        for name in ("x", "y", "heading", "vx", "vy", "valid")
-    }
-    return AgentFrames(ids=tracks.ids, agent_type=tracks.agent_type, length=tracks.length, width=tracks.width, **stack)
-
-
-def log_replay_frames(scenario: Scenario, start: int, num_frames: int) -> AgentFrames:
-    """Logged tracks from ``start`` (frames past the log's end are invalid)."""
-    t = scenario.tracks
-    stop = min(start + num_frames, scenario.num_steps)
-    pad = num_frames - (stop - start)
-
-    def window(a: np.ndarray) -> np.ndarray:
-        return np.pad(a[:, start:stop], ((0, 0), (0, pad)))
-
-    return AgentFrames(
-        ids=t.ids,
-        agent_type=t.agent_type,
-        length=t.length,
-        width=t.width,
-        x=window(t.x),
-        y=window(t.y),
-        heading=window(t.heading),
-        vx=window(t.vx),
-        vy=window(t.vy),
-        valid=window(t.valid),
-    )
-
-
-def remove_initial_overlaps(frames: AgentFrames, ego_state: np.ndarray) -> AgentFrames:
+def remove_initial_overlaps(frames: Tracks, ego_state: np.ndarray) -> Tracks:
     """Drop every track whose box overlaps the ego box at frame 0 (NAVSIM's log-replay policy)."""
     ego = ego_polygon(ego_state[None])[0]
     polys = frames.polygons[:, 0]
@@ -259,12 +161,12 @@ def remove_initial_overlaps(frames: AgentFrames, ego_state: np.ndarray) -> Agent
     return frames.without(np.flatnonzero(hit)) if hit.any() else frames
 
 
-def constant_velocity_frames(frames: AgentFrames, num_frames: int) -> AgentFrames:
-    """Agents valid at frame 0 moved at their frame-0 velocity (PDM-Closed's forecast)."""
+def constant_velocity_frames(frames: Tracks, num_frames: int) -> Tracks:
+    """Agents valid at frame 0 moved at their frame-0 velocity (the env's one-shot step scores)."""
     keep = frames.valid[:, 0]
     t = np.arange(num_frames) * SIM_DT
     vx, vy = frames.vx[keep, :1], frames.vy[keep, :1]
-    return AgentFrames(
+    return Tracks(
         ids=frames.ids[keep],
         agent_type=frames.agent_type[keep],
         length=frames.length[keep],
@@ -291,7 +193,7 @@ class ScoringWorld:
     """
 
     layers: MapLayers
-    frames: AgentFrames
+    frames: Tracks
     red: np.ndarray
     start_state: np.ndarray
     history: np.ndarray | None
@@ -325,7 +227,7 @@ def scoring_world(
     scenario: Scenario,
     start: int | None = None,
     *,
-    frames: AgentFrames | None = None,
+    frames: Tracks | None = None,
     num_frames: int = FRAMES_V1,
     history: np.ndarray | str | None = "log",
     layers: MapLayers | None = None,
@@ -345,9 +247,9 @@ def scoring_world(
     layers = map_layers(scenario.roadmap, scenario.route) if layers is None else layers
     start_state = scenario.ego.states[start]
     if frames is None:
-        frames = remove_initial_overlaps(log_replay_frames(scenario, start, num_frames), start_state)
+        frames = remove_initial_overlaps(scenario.tracks.window(start, num_frames), start_state)
     past = ego_history(scenario, start) if isinstance(history, str) else history
-    return ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_frames), start_state, past)
+    return ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_steps), start_state, past)
 
 
 def ego_corners(states: np.ndarray) -> np.ndarray:

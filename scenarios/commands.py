@@ -11,6 +11,7 @@ import functools
 import numpy as np
 
 from scenarios.geometry import wrap_angle
+from scenarios.paths import ReferencePath
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route
 from scenarios.types import Command
@@ -21,13 +22,11 @@ COMMAND_LOOKAHEAD = 50.0  # m before a junction at which its command is given
 
 @functools.lru_cache(maxsize=256)
 def _route_path(roadmap: RoadMap, lane_ids: tuple[str, ...]):
-    from scenarios.generation.expert import ReferencePath
-
     path = ReferencePath.from_lanes(roadmap, list(lane_ids))
     return path, maneuvers(roadmap, path)
 
 
-def maneuvers(roadmap: RoadMap, path) -> list[tuple[float, float, Command]]:
+def maneuvers(roadmap: RoadMap, path: ReferencePath) -> list[tuple[float, float, Command]]:
     """(start s, end s, command) of each run of junction lanes along a reference path."""
     result = []
     headings = path.headings

@@ -8,9 +8,13 @@ and hashes do not depend on garbage.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Sequence
 
 import numpy as np
+import shapely
 
+from scenarios.geometry import box_corners
 from scenarios.types import STATE_DIM, AgentType, LightState
 from scenarios.validation import ValidationError, check_array, check_enum_values
 
@@ -19,7 +23,11 @@ _TRACK_STATE_FIELDS = ("x", "y", "heading", "vx", "vy")
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Tracks:
-    """Background objects over time (everything but the ego).
+    """Background objects over time (everything but the ego): the one agent container.
+
+    A scene's log, the boxes a scorer judges a plan against (a window of the log, or a traffic
+    policy's frames), and the agents at one simulated step (``num_steps == 1``) are all
+    ``Tracks``; :meth:`concat` joins steps, :meth:`window` and :meth:`at` cut them.
 
     Positions are box centres in the world frame. Sizes are per agent: NAVSIM takes an object's
     box from its first observation, so a per-step size would never be read.
@@ -57,6 +65,62 @@ class Tracks:
     def num_steps(self) -> int:
         """Number of logged steps."""
         return int(self.valid.shape[1])
+
+    def with_states(self, **states: np.ndarray) -> Tracks:
+        """The same agents with other states (any of x, y, heading, vx, vy, valid)."""
+        return dataclasses.replace(self, **states)
+
+    def window(self, start: int, num_steps: int) -> Tracks:
+        """Steps ``start .. start + num_steps - 1``; steps past the end are invalid (zeros)."""
+        stop = min(start + num_steps, self.num_steps)
+        pad = ((0, 0), (0, num_steps - max(stop - start, 0)))
+        return self.with_states(
+            **{name: np.pad(getattr(self, name)[:, start:stop], pad) for name in (*_TRACK_STATE_FIELDS, "valid")}
+        )
+
+    def at(self, step: int) -> Tracks:
+        """The agents at one step (a one-step ``Tracks``; invalid past the end)."""
+        return self.window(step, 1)
+
+    def without(self, rows: np.ndarray) -> Tracks:
+        """The same tracks with agents at ``rows`` removed."""
+        keep = np.ones(self.num_agents, dtype=bool)
+        keep[rows] = False
+        return Tracks(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
+
+    @classmethod
+    def concat(cls, parts: Sequence[Tracks]) -> Tracks:
+        """Steps of the same agents joined in time (ids, types and sizes from the first part)."""
+        first = parts[0]
+        return first.with_states(
+            **{
+                name: np.concatenate([getattr(p, name) for p in parts], axis=1)
+                for name in (*_TRACK_STATE_FIELDS, "valid")
+            }
+        )
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """(A, T, 4, 2) box corners (FL, RL, RR, FR)."""
+        return box_corners(self.x, self.y, self.heading, self.length[:, None], self.width[:, None])
+
+    @functools.cached_property
+    def polygons(self) -> np.ndarray:
+        """(A, T) shapely boxes (None where invalid)."""
+        return np.where(self.valid, shapely.polygons(self.corners), None)
+
+    @functools.cached_property
+    def first_seen(self) -> np.ndarray:
+        """(A,) first valid step of each agent (-1 if never valid)."""
+        seen = self.valid.any(axis=1)
+        return np.where(seen, np.argmax(self.valid, axis=1), -1)
+
+    @functools.cached_property
+    def initial_speed(self) -> np.ndarray:
+        """(A,) speed at first appearance: NAVSIM judges a track by its first observation."""
+        rows = np.arange(self.num_agents)
+        first = np.maximum(self.first_seen, 0)
+        return np.hypot(self.vx[rows, first], self.vy[rows, first])
 
     def validate(self, num_steps: int | None = None) -> None:
         """Raise :class:`ValidationError` on the first field that breaks the model.

@@ -24,7 +24,8 @@ import numpy as np
 import shapely
 
 from scenarios.geometry import box_corners, wrap_angle
-from scenarios.reactive import AgentSnapshot, logged_snapshot
+from scenarios.logs import Tracks
+from scenarios.reactive import extrapolated
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Scenario
 from scenarios.types import EGO, SIM_DT, AgentType, AreaLayer
@@ -202,7 +203,7 @@ class NavsimIdmTraffic:
         scenario: The scene.
         start: Log step of frame 0.
         ego_state: (11,) the true ego state at ``start`` (vehicles snapped onto it are dropped).
-        initial: Agent states at ``start`` (default: the log's); a closed-loop stage 2 passes the
+        initial: Agent states at ``start`` (a one-step ``Tracks``; default: the log's); a closed-loop stage 2 passes the
             states stage 1 reached.
         params: The policy's constants.
     """
@@ -212,11 +213,11 @@ class NavsimIdmTraffic:
         scenario: Scenario,
         start: int,
         ego_state: np.ndarray,
-        initial: AgentSnapshot | None = None,
+        initial: Tracks | None = None,
         params: NavsimIdmParameters = DEFAULT_NAVSIM_IDM,
     ) -> None:
         self.scenario, self.params, self.step_index = scenario, params, start
-        self.initial = initial or logged_snapshot(scenario, start)
+        self.initial = initial if initial is not None else scenario.tracks.at(start)
         self.state = self.initial
         self._segments = _segments(scenario.roadmap)
         self._k = 0
@@ -229,25 +230,25 @@ class NavsimIdmTraffic:
 
     def _vehicles(self) -> list[int]:
         t = self.scenario.tracks
-        return [int(r) for r in np.flatnonzero(self.initial.valid) if t.agent_type[r] == AgentType.VEHICLE]
+        return [int(r) for r in np.flatnonzero(self.initial.valid[:, 0]) if t.agent_type[r] == AgentType.VEHICLE]
 
     def _build(self, ego_state: np.ndarray) -> None:
         t, s0, p = self.scenario.tracks, self.initial, self.params
         occupied = [_true_ego_box(ego_state)]
         target = p.target_velocity
         for row in self._vehicles():
-            if not (np.isfinite(s0.vx[row]) and np.isfinite(s0.vy[row])):
+            if not (np.isfinite(s0.vx[row, 0]) and np.isfinite(s0.vy[row, 0])):
                 raise ValueError(
                     f"{self.scenario.id}: track {t.ids[row]} has no finite velocity at step {self.step_index}"
                 )
             found = starting_segment(
-                self._segments, np.array([s0.x[row], s0.y[row]]), float(s0.heading[row]), p.heading_lookahead
+                self._segments, np.array([s0.x[row, 0], s0.y[row, 0]]), float(s0.heading[row, 0]), p.heading_lookahead
             )
             if found is None:
                 self._lateral[row] = None
                 continue
             lane, s, nearest, heading = found
-            self._lateral[row] = float(np.hypot(s0.x[row] - nearest[0], s0.y[row] - nearest[1]))
+            self._lateral[row] = float(np.hypot(s0.x[row, 0] - nearest[0], s0.y[row, 0] - nearest[1]))
             if self._lateral[row] > p.snap_threshold:
                 continue
             box = _box(nearest[0], nearest[1], heading, t.length[row], t.width[row])
@@ -262,7 +263,7 @@ class NavsimIdmTraffic:
                     lane,
                     _Path.of_baseline(self.scenario.roadmap.lanes[lane].centerline),
                     s,
-                    float(np.hypot(s0.vx[row], s0.vy[row])),
+                    float(np.hypot(s0.vx[row, 0], s0.vy[row, 0])),
                     target,
                     float(t.length[row]),
                     float(t.width[row]),
@@ -272,7 +273,7 @@ class NavsimIdmTraffic:
 
     # -- stepping (section 2) ------------------------------------------------------------------
 
-    def tick(self, ego_state: np.ndarray) -> AgentSnapshot:
+    def tick(self, ego_state: np.ndarray) -> Tracks:
         """Advance 0.1 s with the ego (rear-axle state, 11 floats) at ``ego_state`` now."""
         ego = np.asarray(ego_state, dtype=np.float64)
         ego_box = _box(ego[0], ego[1], ego[2], EGO.length, EGO.width)  # centred on the rear axle (Q8)
@@ -328,42 +329,41 @@ class NavsimIdmTraffic:
 
     # -- output (sections 2.6 and 4) -------------------------------------------------------------
 
-    def _frame(self) -> AgentSnapshot:
+    def _frame(self) -> Tracks:
         t = self.scenario.tracks
-        logged = logged_snapshot(self.scenario, self.step_index)
-        x, y, h = (np.zeros(t.num_agents) for _ in range(3))
-        vx, vy = np.zeros(t.num_agents), np.zeros(t.num_agents)
-        valid = np.zeros(t.num_agents, dtype=bool)
-        others = t.agent_type != AgentType.VEHICLE  # replay the log, unseen by the IDM (Q12)
-        x[others], y[others], h[others] = logged.x[others], logged.y[others], logged.heading[others]
-        vx[others], vy[others], valid[others] = logged.vx[others], logged.vy[others], logged.valid[others]
+        # Everything but vehicles replays the log, unseen by the IDM (Q12).
+        frame = t.at(self.step_index)
+        states = {name: getattr(frame, name)[:, 0].copy() for name in ("x", "y", "heading", "vx", "vy", "valid")}
+        vehicles = t.agent_type == AgentType.VEHICLE
+        for values in states.values():
+            values[vehicles] = 0
         boxes = []
         for agent in self.agents:
             ax, ay, ah = agent.path.pose(agent.progress)
-            x[agent.row], y[agent.row], h[agent.row] = ax, ay, ah
-            vx[agent.row], vy[agent.row] = agent.speed * np.cos(ah), agent.speed * np.sin(ah)
-            valid[agent.row] = True
+            row = agent.row
+            states["x"][row], states["y"][row], states["heading"][row] = ax, ay, ah
+            states["vx"][row], states["vy"][row] = agent.speed * np.cos(ah), agent.speed * np.sin(ah)
+            states["valid"][row] = True
             boxes.append(_box(ax, ay, ah, agent.length, agent.width))
         active = {a.row for a in self.agents}
         for row in self._vehicles():
             if row not in active and self._parked(row) and not any(b.intersects(self._t0_box(row)) for b in boxes):
-                s0 = self.initial
-                x[row], y[row], h[row], vx[row], vy[row] = s0.x[row], s0.y[row], s0.heading[row], s0.vx[row], s0.vy[row]
-                valid[row] = True
-        return AgentSnapshot(x, y, h, vx, vy, valid)
+                for name in ("x", "y", "heading", "vx", "vy", "valid"):
+                    states[name][row] = getattr(self.initial, name)[row, 0]
+        return dataclasses.replace(frame, **{name: values[:, None] for name, values in states.items()})
 
     def _t0_box(self, row: int) -> shapely.Polygon:
         if row not in self._t0_boxes:
             t, s0 = self.scenario.tracks, self.initial
-            self._t0_boxes[row] = _box(s0.x[row], s0.y[row], s0.heading[row], t.length[row], t.width[row])
+            self._t0_boxes[row] = _box(s0.x[row, 0], s0.y[row, 0], s0.heading[row, 0], t.length[row], t.width[row])
         return self._t0_boxes[row]
 
     def _parked(self, row: int) -> bool:
         """Section 2.6: a stationary vehicle off lanes and junctions, or one too far from its lane to snap."""
         s0 = self.initial
         if self._lateral[row] is None:
-            point = shapely.Point(s0.x[row], s0.y[row])
-            stationary = np.hypot(s0.vx[row], s0.vy[row]) < self.params.parked_speed
+            point = shapely.Point(s0.x[row, 0], s0.y[row, 0])
+            stationary = np.hypot(s0.vx[row, 0], s0.vy[row, 0]) < self.params.parked_speed
             return bool(
                 stationary and not self._segments.containing(point, False) and not self._segments.in_intersection(point)
             )
@@ -382,7 +382,7 @@ def navsim_idm_rollout(
     ego_states: np.ndarray,
     extra_frames: int = 9,
     params: NavsimIdmParameters = DEFAULT_NAVSIM_IDM,
-) -> list[AgentSnapshot]:
+) -> Tracks:
     """Frames 0 .. len(ego_states) - 1 of NAVSIM's reactive traffic reacting to ``ego_states``.
 
     Frame 0 is the raw log at ``start`` (nothing filtered, Q9); frame k comes from the ego at
@@ -393,13 +393,4 @@ def navsim_idm_rollout(
     frames = [traffic.state]
     for state in ego_states[:-1]:
         frames.append(traffic.tick(state))
-    last = frames[-1]
-    for k in range(1, extra_frames + 1):
-        frames.append(
-            dataclasses.replace(
-                last,
-                x=np.where(last.valid, last.x + last.vx * k * SIM_DT, 0.0),
-                y=np.where(last.valid, last.y + last.vy * k * SIM_DT, 0.0),
-            )
-        )
-    return frames
+    return Tracks.concat(frames + extrapolated(frames[-1], extra_frames))

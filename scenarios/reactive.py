@@ -25,27 +25,11 @@ from scenarios.hwenv import (
     lane_id_of,
     network_from_roadmap,
 )
+from scenarios.logs import Tracks
 from scenarios.scenario import Scenario
 from scenarios.types import EGO, SIM_DT, AgentType, LightState
 
 LANE_CHANGE_LEAD = 1.5  # s before the logged lane switch that the scripted change begins
-
-
-@dataclasses.dataclass(frozen=True)
-class AgentSnapshot:
-    """All tracks at one step (rows follow ``scenario.tracks``).
-
-    Attributes:
-        x, y, heading, vx, vy: (A,) states (0 where invalid).
-        valid: (A,) presence.
-    """
-
-    x: np.ndarray
-    y: np.ndarray
-    heading: np.ndarray
-    vx: np.ndarray
-    vy: np.ndarray
-    valid: np.ndarray
 
 
 def _connected(route: list) -> list:
@@ -56,26 +40,17 @@ def _connected(route: list) -> list:
     return route
 
 
-def logged_snapshot(scenario: Scenario, step: int) -> AgentSnapshot:
-    """The logged tracks at ``step`` (invalid past the log's end)."""
-    t = scenario.tracks
-    if step >= scenario.num_steps:
-        zeros = np.zeros(t.num_agents)
-        return AgentSnapshot(zeros, zeros, zeros, zeros, zeros, np.zeros(t.num_agents, dtype=bool))
-    return AgentSnapshot(t.x[:, step], t.y[:, step], t.heading[:, step], t.vx[:, step], t.vy[:, step], t.valid[:, step])
-
-
 class ReactiveTraffic:
     """Background traffic simulation from ``start`` on.
 
     Args:
         scenario: The scene.
         start: Log step the simulation starts at.
-        initial: Agent states at ``start`` (default: the log's). Closed-loop stage 2 passes the
-            states the reactive simulation reached.
+        initial: Agent states at ``start`` (a one-step ``Tracks``; default: the log's). Closed-loop
+            stage 2 passes the states the reactive simulation reached.
     """
 
-    def __init__(self, scenario: Scenario, start: int, initial: AgentSnapshot | None = None) -> None:
+    def __init__(self, scenario: Scenario, start: int, initial: Tracks | None = None) -> None:
         self.scenario = scenario
         self.step_index = start
         self.road = FastRoad(
@@ -89,7 +64,7 @@ class ReactiveTraffic:
         self.ego = ProxyVehicle(self.road, np.zeros(2), 0.0, 0.0, EGO.length, EGO.width)
         self.road.vehicles.append(self.ego)
         self._users: list[RoadUser] = []
-        self.state = initial or logged_snapshot(scenario, start)
+        self.state = initial if initial is not None else scenario.tracks.at(start)
         self._refresh_population(self.state)
 
     # -- time and lights -------------------------------------------------------------------
@@ -105,11 +80,11 @@ class ReactiveTraffic:
 
     # -- population ------------------------------------------------------------------------
 
-    def _refresh_population(self, state: AgentSnapshot) -> None:
+    def _refresh_population(self, state: Tracks) -> None:
         """Add drivers and proxies for agents valid now; drop those that left the log."""
         tracks = self.scenario.tracks
         for row in range(tracks.num_agents):
-            present = bool(state.valid[row])
+            present = bool(state.valid[row, 0])
             known = row in self.drivers or row in self.proxies
             if present and not known:
                 if tracks.agent_type[row] == AgentType.VEHICLE:
@@ -119,15 +94,15 @@ class ReactiveTraffic:
             elif not present and known:
                 self._remove(row)
 
-    def _add_driver(self, row: int, state: AgentSnapshot) -> None:
+    def _add_driver(self, row: int, state: Tracks) -> None:
         tracks = self.scenario.tracks
-        position = np.array([state.x[row], state.y[row]])
-        speed = float(np.hypot(state.vx[row], state.vy[row]))
+        position = np.array([state.x[row, 0], state.y[row, 0]])
+        speed = float(np.hypot(state.vx[row, 0], state.vy[row, 0]))
         params = self._params(row)
         vehicle = TrafficVehicle(
             self.road,
             position,
-            float(state.heading[row]),
+            float(state.heading[row, 0]),
             speed,
             params,
             self.control,
@@ -141,13 +116,13 @@ class ReactiveTraffic:
         self.road.vehicles.append(vehicle)
         self.drivers[row] = vehicle
 
-    def _add_proxy(self, row: int, state: AgentSnapshot) -> None:
+    def _add_proxy(self, row: int, state: Tracks) -> None:
         tracks = self.scenario.tracks
         proxy = ProxyVehicle(
             self.road,
-            np.array([state.x[row], state.y[row]]),
-            float(state.heading[row]),
-            float(np.hypot(state.vx[row], state.vy[row])),
+            np.array([state.x[row, 0], state.y[row, 0]]),
+            float(state.heading[row, 0]),
+            float(np.hypot(state.vx[row, 0], state.vy[row, 0])),
             float(tracks.length[row]),
             float(tracks.width[row]),
         )
@@ -214,7 +189,7 @@ class ReactiveTraffic:
         )
         return users
 
-    def tick(self, ego_state: np.ndarray) -> AgentSnapshot:
+    def tick(self, ego_state: np.ndarray) -> Tracks:
         """Advance 0.1 s with the ego at ``ego_state`` (rear axle, 11 floats) now.
 
         Returns:
@@ -230,18 +205,18 @@ class ReactiveTraffic:
                 vehicle.action["acceleration"] = -vehicle.speed / SIM_DT
         self.road.step(SIM_DT)
         self.step_index += 1
-        logged = logged_snapshot(self.scenario, self.step_index)
+        logged = self.scenario.tracks.at(self.step_index)
         self._refresh_population(self._presence(logged))
         for row, proxy in self.proxies.items():
             proxy.set_state(
-                np.array([logged.x[row], logged.y[row]]),
-                float(logged.heading[row]),
-                float(np.hypot(logged.vx[row], logged.vy[row])),
+                np.array([logged.x[row, 0], logged.y[row, 0]]),
+                float(logged.heading[row, 0]),
+                float(np.hypot(logged.vx[row, 0], logged.vy[row, 0])),
             )
         self.state = self._snapshot(logged)
         return self.state
 
-    def _presence(self, logged: AgentSnapshot) -> AgentSnapshot:
+    def _presence(self, logged: Tracks) -> Tracks:
         """Who exists next step: simulated vehicles stay until their road ends; the rest follow the log."""
         valid = logged.valid.copy()
         for row, vehicle in self.drivers.items():
@@ -250,27 +225,36 @@ class ReactiveTraffic:
                 not self.road.network.graph.get(vehicle.lane_index[1])
                 and lane.local_coordinates(vehicle.position)[0] > lane.length - vehicle.LENGTH
             )
-            valid[row] = not ended
+            valid[row, 0] = not ended
         return dataclasses.replace(logged, valid=valid)
 
-    def _snapshot(self, logged: AgentSnapshot) -> AgentSnapshot:
+    def _snapshot(self, logged: Tracks) -> Tracks:
         x, y, h = logged.x.copy(), logged.y.copy(), logged.heading.copy()
         vx, vy = logged.vx.copy(), logged.vy.copy()
         valid = logged.valid.copy()
         for row, vehicle in self.drivers.items():
-            x[row], y[row] = vehicle.position
-            h[row] = float(wrap_angle(vehicle.heading))
-            vx[row], vy[row] = vehicle.velocity
-            valid[row] = True
-        for row in range(len(valid)):
-            if not valid[row]:
-                x[row] = y[row] = h[row] = vx[row] = vy[row] = 0.0
-        return AgentSnapshot(x, y, h, vx, vy, valid)
+            x[row, 0], y[row, 0] = vehicle.position
+            h[row, 0] = float(wrap_angle(vehicle.heading))
+            vx[row, 0], vy[row, 0] = vehicle.velocity
+            valid[row, 0] = True
+        for values in (x, y, h, vx, vy):
+            values[~valid] = 0.0
+        return dataclasses.replace(logged, x=x, y=y, heading=h, vx=vx, vy=vy, valid=valid)
 
 
-def reactive_rollout(
-    scenario: Scenario, start: int, ego_states: np.ndarray, extra_frames: int = 9
-) -> list[AgentSnapshot]:
+def extrapolated(last: Tracks, extra_frames: int) -> list[Tracks]:
+    """``extra_frames`` one-step frames after ``last``, moving its valid agents at constant velocity."""
+    return [
+        dataclasses.replace(
+            last,
+            x=np.where(last.valid, last.x + last.vx * k * SIM_DT, 0.0),
+            y=np.where(last.valid, last.y + last.vy * k * SIM_DT, 0.0),
+        )
+        for k in range(1, extra_frames + 1)
+    ]
+
+
+def reactive_rollout(scenario: Scenario, start: int, ego_states: np.ndarray, extra_frames: int = 9) -> Tracks:
     """Agents reacting to a given ego trajectory: frame 0 at ``start`` (the log), one per ego state.
 
     Frames past the ego trajectory (``extra_frames``, for v1's TTC) extrapolate the last frame at
@@ -280,13 +264,4 @@ def reactive_rollout(
     frames = [traffic.state]
     for state in ego_states[:-1]:
         frames.append(traffic.tick(state))
-    last = frames[-1]
-    for k in range(1, extra_frames + 1):
-        frames.append(
-            dataclasses.replace(
-                last,
-                x=np.where(last.valid, last.x + last.vx * k * SIM_DT, 0.0),
-                y=np.where(last.valid, last.y + last.vy * k * SIM_DT, 0.0),
-            )
-        )
-    return frames
+    return Tracks.concat(frames + extrapolated(frames[-1], extra_frames))

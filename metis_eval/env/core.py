@@ -30,18 +30,17 @@ from metrics.registry import MetricInput
 from metrics.scoring import ScoringOptions, StageScore, score_frame, score_stage, simulate_from, validate_plan
 from metrics.world import (
     FRAMES_V1,
-    AgentFrames,
     ScoringWorld,
     ego_history,
-    frames_from_snapshots,
     map_layers,
     red_lights,
 )
 from scenarios.commands import command_at
 from scenarios.geometry import to_local
 from scenarios.kinematics import lqr_parameters
+from scenarios.logs import Tracks
 from scenarios.navsim_idm import NavsimIdmTraffic
-from scenarios.reactive import AgentSnapshot, ReactiveTraffic, logged_snapshot
+from scenarios.reactive import ReactiveTraffic
 from scenarios.scenario import Scenario, instruction_for
 from scenarios.types import SIM_DT, STAGE_STEPS, AgentType, LightState, SceneKind
 
@@ -86,7 +85,7 @@ class SimState:
         step: Current log step.
         ego: (41, 11) simulated ego states from ``start``; rows beyond ``step - start`` are 0.
         ego_valid: (41,) bool.
-        agents: Agent states from ``start`` (rows follow ``scenario.tracks``), one snapshot per step.
+        agents: Agent states from ``start`` (rows follow ``scenario.tracks``), a one-step ``Tracks`` per step.
         plans: Plans issued so far.
         history: (14, 11) ego states before the stage, for HC (None if unknown).
         traffic: The reactive simulation (``ReactiveTraffic`` or ``NavsimIdmTraffic``; None for log
@@ -102,7 +101,7 @@ class SimState:
     step: int
     ego: np.ndarray
     ego_valid: np.ndarray
-    agents: tuple[AgentSnapshot, ...]
+    agents: tuple[Tracks, ...]
     plans: tuple[PlanRecord, ...] = ()
     history: np.ndarray | None = None
     traffic: ReactiveTraffic | NavsimIdmTraffic | None = None
@@ -154,7 +153,7 @@ def reset(
     start: int | None = None,
     stage: int = 1,
     initial_ego: np.ndarray | None = None,
-    initial_agents: AgentSnapshot | None = None,
+    initial_agents: Tracks | None = None,
     history: np.ndarray | str | None = "log",
     expert_log: np.ndarray | None = None,
 ) -> SimState:
@@ -172,14 +171,14 @@ def reset(
     ego[0] = scenario.ego.states[start] if initial_ego is None else initial_ego
     valid = np.zeros(STAGE_STEPS + 1, dtype=bool)
     valid[0] = True
-    agents = initial_agents or logged_snapshot(scenario, start)
+    agents = initial_agents if initial_agents is not None else scenario.tracks.at(start)
     traffic = _start_traffic(config.traffic, scenario, start, ego[0], agents)
     past = ego_history(scenario, start) if isinstance(history, str) else history
     log = scenario.ego.states if expert_log is None else expert_log
     return SimState(scenario, config, start, start, ego, valid, (agents,), (), past, traffic, stage, log)
 
 
-def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, agents: AgentSnapshot):
+def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, agents: Tracks):
     """The traffic simulation of a mode from ``start`` (None: the log replays)."""
     if mode == "reactive":
         return ReactiveTraffic(scenario, start, agents)
@@ -188,9 +187,9 @@ def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, a
     return None
 
 
-def _advance_agents(state: SimState, ego_now: np.ndarray) -> AgentSnapshot:
+def _advance_agents(state: SimState, ego_now: np.ndarray) -> Tracks:
     if state.traffic is None:
-        return logged_snapshot(state.scenario, state.step + 1)
+        return state.scenario.tracks.at(state.step + 1)
     if state.traffic.step_index != state.step:
         raise StaleStateError(
             f"this state is at step {state.step} but its reactive traffic has moved on to step "
@@ -236,10 +235,10 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
     return new, StepInfo(reward, subscores, events, terminated, truncated)
 
 
-def agent_frames(state: SimState, num_frames: int = FRAMES_V1) -> AgentFrames:
+def agent_frames(state: SimState, num_frames: int = FRAMES_V1) -> Tracks:
     """The agents of the stage so far as scorer frames (frames after now hold the last state)."""
     snaps = list(state.agents) + [state.agents[-1]] * (num_frames - len(state.agents))
-    return frames_from_snapshots(state.scenario.tracks, snaps[:num_frames])
+    return Tracks.concat(snaps[:num_frames])
 
 
 def detect_events(state: SimState, since: int) -> dict[str, Any]:
@@ -248,7 +247,7 @@ def detect_events(state: SimState, since: int) -> dict[str, Any]:
     frames = agent_frames(state)
     layers = map_layers(state.scenario.roadmap, state.scenario.route)
     world = ScoringWorld(
-        layers, frames, red_lights(state.scenario, layers, state.start, frames.num_frames), state.ego[0], None
+        layers, frames, red_lights(state.scenario, layers, state.start, frames.num_steps), state.ego[0], None
     )
     inputs = MetricInput(executed, world, compute_ego_area(executed, layers), {})
     first = since - state.start + 1
@@ -311,9 +310,7 @@ def _cv_policy(state: SimState):
     def policy(scenario, start, ego_states):
         from metrics.world import constant_velocity_frames
 
-        return constant_velocity_frames(
-            agent_frames(dataclasses.replace(state, agents=(state.agents[-1],)), 1), FRAMES_V1
-        )
+        return constant_velocity_frames(state.agents[-1], FRAMES_V1)
 
     return policy
 
@@ -367,8 +364,7 @@ def observe(state: SimState, sensors: Sensors | None = None, *, privileged: bool
         bev = sensors.bev.render(ego, _agent_corners(state, snapshot), _red_rings(state))
     truth = None
     if privileged:
-        frames = agent_frames(dataclasses.replace(state, agents=(snapshot,)), 1)
-        truth = Privileged(state.scenario, state.step, ego.copy(), frames, state.expert_log)
+        truth = Privileged(state.scenario, state.step, ego.copy(), snapshot, state.expert_log)
     return Observation(
         camera=camera,
         bev=bev,
@@ -395,10 +391,10 @@ def ego_pose_history(state: SimState) -> np.ndarray:
     return to_local(np.array(poses), state.ego_state[:3])
 
 
-def _agent_corners(state: SimState, snapshot: AgentSnapshot) -> np.ndarray:
-    t = state.scenario.tracks
-    rows = np.flatnonzero(snapshot.valid)
-    return agent_boxes(snapshot.x[rows], snapshot.y[rows], snapshot.heading[rows], t.length[rows], t.width[rows])
+def _agent_corners(state: SimState, snapshot: Tracks) -> np.ndarray:
+    rows = np.flatnonzero(snapshot.valid[:, 0])
+    now = snapshot.x[rows, 0], snapshot.y[rows, 0], snapshot.heading[rows, 0]
+    return agent_boxes(*now, snapshot.length[rows], snapshot.width[rows])
 
 
 def _red_rings(state: SimState) -> list[np.ndarray]:
@@ -412,23 +408,23 @@ def _red_rings(state: SimState) -> list[np.ndarray]:
     return rings
 
 
-def world_boxes(state: SimState, snapshot: AgentSnapshot) -> list[Box3D]:
+def world_boxes(state: SimState, snapshot: Tracks) -> list[Box3D]:
     """Agents and traffic lights as 3-D boxes for the camera."""
     return scene_boxes(state.scenario, state.step, snapshot)
 
 
-def scene_boxes(scenario: Scenario, step: int, snapshot: AgentSnapshot) -> list[Box3D]:
+def scene_boxes(scenario: Scenario, step: int, snapshot: Tracks) -> list[Box3D]:
     """Agents at ``snapshot`` and the traffic lights of log step ``step`` as 3-D boxes."""
     t = scenario.tracks
     boxes = []
-    for row in np.flatnonzero(snapshot.valid):
+    for row in np.flatnonzero(snapshot.valid[:, 0]):
         kind = AgentType(int(t.agent_type[row]))
         height = AGENT_HEIGHT[kind] if t.length[row] < 7.0 else 3.2
         boxes.append(
             Box3D(
-                float(snapshot.x[row]),
-                float(snapshot.y[row]),
-                float(snapshot.heading[row]),
+                float(snapshot.x[row, 0]),
+                float(snapshot.y[row, 0]),
+                float(snapshot.heading[row, 0]),
                 float(t.length[row]),
                 float(t.width[row]),
                 height,

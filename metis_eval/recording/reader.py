@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from metis_eval.recording.format import FORMAT, FORMAT_VERSION, SCENARIO_ATTACHMENT, SCHEMAS
+from scenarios.logs import Tracks
 from scenarios.mcap_io import read_scenario_bytes
 from scenarios.mcap_util import McapFileError, RawMessage, read_all_strict, read_attachments, salvage
-from scenarios.reactive import AgentSnapshot
 from scenarios.scenario import Scenario
 
 
@@ -35,7 +35,7 @@ class StageStart:
     start: int
     config: dict[str, Any]
     ego: np.ndarray
-    agents: AgentSnapshot
+    agents: Tracks
     history: np.ndarray | None
 
 
@@ -65,7 +65,7 @@ class StepRecord:
     issued_from: np.ndarray
     logged_start: bool
     ego: np.ndarray
-    agents: tuple[AgentSnapshot, ...]
+    agents: tuple[Tracks, ...]
     reward: float
     subscores: dict[str, float]
     events: dict[str, Any]
@@ -215,8 +215,8 @@ def _build(path, by_topic, scenario, complete, lost, messages, images) -> Record
         raise McapFileError(path, "the embedded scenario does not match the header's content hash")
     results = by_topic["/rollout/result"]
     try:
-        stages = tuple(_stage(d) for d in by_topic["/rollout/stage"])
-        steps = tuple(_step(d) for d in by_topic["/rollout/step"])
+        stages = tuple(_stage(d, scenario.tracks) for d in by_topic["/rollout/stage"])
+        steps = tuple(_step(d, scenario.tracks) for d in by_topic["/rollout/step"])
         frames = tuple(_frame(d) for d in by_topic["/rollout/frame"])
     except (KeyError, TypeError, ValueError) as err:
         raise McapFileError(path, f"schema violation: {type(err).__name__}: {err}") from None
@@ -236,20 +236,19 @@ def _build(path, by_topic, scenario, complete, lost, messages, images) -> Record
     )
 
 
-def snapshot_from(data: dict[str, Any]) -> AgentSnapshot:
-    """An agent snapshot from its JSON form."""
-    arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("x", "y", "heading", "vx", "vy")}
-    return AgentSnapshot(**arrays, valid=np.asarray(data["valid"], dtype=bool))
+def snapshot_from(data: dict[str, Any], tracks: Tracks) -> Tracks:
+    """The agents at one step (a one-step ``Tracks`` of the scene's ``tracks``) from their JSON form."""
+    arrays = {k: np.asarray(data[k], dtype=np.float64)[:, None] for k in ("x", "y", "heading", "vx", "vy")}
+    return tracks.at(0).with_states(**arrays, valid=np.asarray(data["valid"], dtype=bool)[:, None])
 
 
-def _stage(d: dict[str, Any]) -> StageStart:
+def _stage(d: dict[str, Any], tracks: Tracks) -> StageStart:
     history = None if d["history"] is None else np.asarray(d["history"], dtype=np.float64)
-    return StageStart(
-        int(d["stage"]), int(d["start"]), d["config"], np.asarray(d["ego"]), snapshot_from(d["agents"]), history
-    )
+    agents = snapshot_from(d["agents"], tracks)
+    return StageStart(int(d["stage"]), int(d["start"]), d["config"], np.asarray(d["ego"]), agents, history)
 
 
-def _step(d: dict[str, Any]) -> StepRecord:
+def _step(d: dict[str, Any], tracks: Tracks) -> StepRecord:
     return StepRecord(
         stage=int(d["stage"]),
         step=int(d["step"]),
@@ -258,7 +257,7 @@ def _step(d: dict[str, Any]) -> StepRecord:
         issued_from=np.asarray(d["issued_from"], dtype=np.float64),
         logged_start=bool(d["logged_start"]),
         ego=np.asarray(d["ego"], dtype=np.float64).reshape(-1, 11),
-        agents=tuple(snapshot_from(a) for a in d["agents"]),
+        agents=tuple(snapshot_from(a, tracks) for a in d["agents"]),
         reward=float(d["reward"]),
         subscores=d["subscores"],
         events=d["events"],

@@ -32,9 +32,9 @@ from metis_eval.recording.format import FORMAT, FORMAT_VERSION, PROFILE, SCENARI
 from metis_eval.sensors.camera import CameraConfig, FrontCamera
 from scenarios import foxglove as fox
 from scenarios.geometry import to_world
+from scenarios.logs import Tracks
 from scenarios.mcap_io import scenario_bytes
 from scenarios.mcap_util import json_bytes
-from scenarios.reactive import AgentSnapshot
 from scenarios.scenario import Scenario
 from scenarios.types import SIM_DT
 
@@ -76,15 +76,15 @@ def jsonable(value: Any) -> Any:
     return repr(value)
 
 
-def snapshot_dict(snapshot: AgentSnapshot) -> dict[str, list]:
+def snapshot_dict(snapshot: Tracks) -> dict[str, list]:
     """An agent snapshot as JSON lists (rows follow the scenario's tracks)."""
     return {
-        "x": snapshot.x.tolist(),
-        "y": snapshot.y.tolist(),
-        "heading": snapshot.heading.tolist(),
-        "vx": snapshot.vx.tolist(),
-        "vy": snapshot.vy.tolist(),
-        "valid": [bool(v) for v in snapshot.valid],
+        "x": snapshot.x[:, 0].tolist(),
+        "y": snapshot.y[:, 0].tolist(),
+        "heading": snapshot.heading[:, 0].tolist(),
+        "vx": snapshot.vx[:, 0].tolist(),
+        "vy": snapshot.vy[:, 0].tolist(),
+        "valid": [bool(v) for v in snapshot.valid[:, 0]],
     }
 
 
@@ -306,7 +306,13 @@ class SceneWriter:
         entities = [
             fox.ego_entity(ego, ns, life, f"ego{suffix}"),
             fox.boxes_entity(
-                scenario.tracks, snapshot.x, snapshot.y, snapshot.heading, snapshot.valid, ns=ns, lifetime_ns=life
+                scenario.tracks,
+                snapshot.x[:, 0],
+                snapshot.y[:, 0],
+                snapshot.heading[:, 0],
+                snapshot.valid[:, 0],
+                ns=ns,
+                lifetime_ns=life,
             ),
             fox.lights_entity(scenario.roadmap, scenario.lights, min(step, scenario.num_steps - 1), ns, life),
             fox.path_entity(world_plan[:, :2], ns, life, f"plan{suffix}", PLAN_RGBA),
@@ -315,7 +321,7 @@ class SceneWriter:
         self._proto("/scene", SceneUpdate(entities=entities), ns)
         self._proto("/tf", fox.ego_transform(ego, ns), ns)
 
-    def _images(self, event, step: int, ego: np.ndarray, snapshot: AgentSnapshot, info: Mapping[str, Any]) -> None:
+    def _images(self, event, step: int, ego: np.ndarray, snapshot: Tracks, info: Mapping[str, Any]) -> None:
         every = self.recorder.camera_every
         ns = step * STEP_NS
         if every and self.plans % every == 0:
@@ -327,7 +333,7 @@ class SceneWriter:
         if predicted is not None:
             self._image("/camera/predicted", np.concatenate(list(np.asarray(predicted)), axis=1), ns)
 
-    def _render(self, step: int, ego: np.ndarray, snapshot: AgentSnapshot) -> np.ndarray:
+    def _render(self, step: int, ego: np.ndarray, snapshot: Tracks) -> np.ndarray:
         if self._sensor is None:
             self._sensor = FrontCamera(self.scenario.roadmap, self.recorder.camera)
         return self._sensor.render(ego, core.scene_boxes(self.scenario, step, snapshot))

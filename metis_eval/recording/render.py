@@ -19,8 +19,8 @@ import numpy as np
 from metis_eval.recording.reader import Recording
 from metrics.scoring import simulate_from
 from scenarios.geometry import box_corners, rear_axle_to_center, to_world
+from scenarios.logs import Tracks
 from scenarios.plotting import AGENT_COLORS, LIGHT_COLORS, draw_map
-from scenarios.reactive import AgentSnapshot
 from scenarios.types import EGO, SIM_DT, AgentType
 
 FORMATS = (".gif", ".mp4", ".png")
@@ -44,7 +44,7 @@ class Tick:
     step: int
     label: str
     ego: np.ndarray
-    agents: AgentSnapshot
+    agents: Tracks
     plan: np.ndarray
     tracked: np.ndarray
     driven: np.ndarray
@@ -57,7 +57,7 @@ def ticks(recording: Recording) -> list[Tick]:
     if recording.mode == "pseudo":
         for f in recording.frames:
             tracked = simulate_from(f.ego, f.plan, logged_start=True)[:, :2]
-            agents = _logged(recording, f.step)
+            agents = recording.scenario.tracks.at(f.step)
             plan = to_world(f.plan, f.ego[:3])[:, :2]
             out.append(Tick(f.step, f.key, f.ego, agents, plan, tracked, f.ego[None, :2], f.subscores))
         return out
@@ -70,12 +70,6 @@ def ticks(recording: Recording) -> list[Tick]:
             path = np.concatenate(driven)
             out.append(Tick(s.step + k + 1, f"stage {s.stage}", ego, agents, plan, tracked, path, s.subscores))
     return out
-
-
-def _logged(recording: Recording, step: int) -> AgentSnapshot:
-    from scenarios.reactive import logged_snapshot
-
-    return logged_snapshot(recording.scenario, step)
 
 
 def render(
@@ -173,9 +167,10 @@ def _draw(fig, ax, inset, text, recording: Recording, tick: Tick, images, radius
     _scores(text, recording, tick)
 
 
-def _boxes(ax, tracks, agents: AgentSnapshot) -> None:
-    rows = np.flatnonzero(agents.valid)
-    corners = box_corners(agents.x[rows], agents.y[rows], agents.heading[rows], tracks.length[rows], tracks.width[rows])
+def _boxes(ax, tracks, agents: Tracks) -> None:
+    rows = np.flatnonzero(agents.valid[:, 0])
+    now = agents.x[rows, 0], agents.y[rows, 0], agents.heading[rows, 0]
+    corners = box_corners(*now, tracks.length[rows], tracks.width[rows])
     for row, box in zip(rows, corners, strict=True):
         ax.fill(
             box[:, 0],

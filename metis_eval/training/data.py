@@ -35,7 +35,6 @@ from metis_eval.sensors.camera import CameraConfig, FrontCamera
 from scenarios.commands import command_at
 from scenarios.geometry import to_local, wrap_angle
 from scenarios.kinematics import simulate_reference, tracking_start_state
-from scenarios.reactive import logged_snapshot
 from scenarios.scenario import Scenario
 from scenarios.suites import Suite
 from scenarios.types import HISTORY_STEPS, PLAN_POSES, STAGE_STEPS
@@ -115,10 +114,10 @@ def scene_samples(scenario: Scenario, spec: DataSpec, scene_index: int) -> dict[
             drives.append(_recovery(log, step, rng, spec))
         for state, drive in drives:
             future = drive[PLAN_STRIDE::PLAN_STRIDE][:PLAN_POSES]
-            clip = [camera.render(state, scene_boxes(scenario, step, logged_snapshot(scenario, step)))]
+            clip = [camera.render(state, scene_boxes(scenario, step, scenario.tracks.at(step)))]
             for i, pose in enumerate(future, start=1):
                 t = step + i * PLAN_STRIDE
-                clip.append(camera.render(pose, scene_boxes(scenario, t, logged_snapshot(scenario, t))))
+                clip.append(camera.render(pose, scene_boxes(scenario, t, scenario.tracks.at(t))))
             rows["frames"].append(resize_frames(np.stack(clip), spec.image_height, spec.image_width))
             rows["poses"].append(to_local(future[:, :3], state[:3]))
             rows["velocity"].append(state[[3, 4]])

@@ -13,8 +13,9 @@ import functools
 import numpy as np
 import shapely
 
-from metrics.world import AgentFrames, ego_polygon
+from metrics.world import ego_polygon
 from scenarios.geometry import box_corners, wrap_angle
+from scenarios.logs import Tracks
 from scenarios.types import EGO, SIM_DT, AgentType
 
 FORECAST_RADIUS = 100.0  # m from the ego box centre
@@ -80,7 +81,7 @@ class Forecast:
         return self._centroids[step // SAMPLE_EVERY]
 
 
-def _order(frames: AgentFrames, center: np.ndarray) -> np.ndarray:
+def _order(frames: Tracks, center: np.ndarray) -> np.ndarray:
     """Rows of the t0 objects within the radius, in NAVSIM's occupancy-map order, capped per kind."""
     valid = np.flatnonzero(frames.valid[:, 0])
     dist = np.hypot(frames.x[valid, 0] - center[0], frames.y[valid, 0] - center[1])
@@ -93,7 +94,7 @@ def _order(frames: AgentFrames, center: np.ndarray) -> np.ndarray:
     return np.concatenate(out).astype(np.int64)
 
 
-def forecast(frames: AgentFrames, ego_state: np.ndarray, red_polygons: list[shapely.Geometry]) -> Forecast:
+def forecast(frames: Tracks, ego_state: np.ndarray, red_polygons: list[shapely.Geometry]) -> Forecast:
     """PDM-Closed's forecast from the t0 objects (frame 0 of ``frames``) and the red on-route connectors."""
     c = EGO.rear_axle_to_center
     center = ego_state[:2] + c * np.array([np.cos(ego_state[2]), np.sin(ego_state[2])])
@@ -131,13 +132,13 @@ def _collided(fc: Forecast, ego_state: np.ndarray) -> np.ndarray:
     return np.where(fc.is_red, hit & inside, hit)
 
 
-def forecast_frames(fc: Forecast, frames: AgentFrames, num_frames: int) -> AgentFrames:
+def forecast_frames(fc: Forecast, frames: Tracks, num_frames: int) -> Tracks:
     """The forecast's non-collided boxes as scorer frames (held every 0.2 s), for PDM-Closed's own score."""
     keep = np.flatnonzero(~fc.collided & ~fc.is_red)
     rows = fc.rows[keep]
     t = (np.arange(num_frames) // SAMPLE_EVERY) * SAMPLE_EVERY * SIM_DT
     cx, cy = frames.x[rows, :1], frames.y[rows, :1]
-    return AgentFrames(
+    return Tracks(
         ids=frames.ids[rows],
         agent_type=frames.agent_type[rows],
         length=frames.length[rows],

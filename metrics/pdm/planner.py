@@ -25,8 +25,9 @@ from metrics.pdm.graph import (
 )
 from metrics.pdm.path import PdmPath, join_baselines
 from metrics.scorer import V2_METRICS, score_proposals
-from metrics.world import FRAMES_V2, AgentFrames, MapLayers, ScoringWorld, build_layers, ego_polygon
+from metrics.world import FRAMES_V2, MapLayers, ScoringWorld, build_layers, ego_polygon
 from scenarios.kinematics import DEFAULT_LQR, LqrParameters, simulate_reference, tracking_start_state
+from scenarios.logs import Tracks
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route
 from scenarios.types import EGO, SIM_DT, AgentType
@@ -155,7 +156,7 @@ def pdm_closed(
     roadmap: RoadMap,
     route: Route,
     ego_state: np.ndarray,
-    frames: AgentFrames,
+    frames: Tracks,
     is_red,
     *,
     context: PdmContext | None = None,
@@ -202,7 +203,7 @@ def pdm_closed(
     )
 
 
-def _internal_scores(states: np.ndarray, ctx: PdmContext, fc: Forecast, frames: AgentFrames) -> np.ndarray:
+def _internal_scores(states: np.ndarray, ctx: PdmContext, fc: Forecast, frames: Tracks) -> np.ndarray:
     """(15,) NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC) / 14, HC = 1 (no history), vs the forecast."""
     red = np.array(fc.red_polygons, dtype=object)
     layers = dataclasses.replace(ctx.layers, signalled=red, signalled_groups=np.full(len(red), -1, dtype=np.int64))

@@ -9,11 +9,11 @@ import shapely
 
 from scenarios.commands import route_commands
 from scenarios.generation.checks import drivable_union, ego_boxes, self_check
-from scenarios.generation.expert import ReferencePath
 from scenarios.generation.recipes import RECIPES, Recipe
 from scenarios.generation.world import LOG_DECIMALS, SimulationLog, World, to_track_arrays
 from scenarios.geometry import box_corners, to_world, wrap_angle
 from scenarios.logs import EgoLog, Tracks, TrafficLights
+from scenarios.paths import ReferencePath
 from scenarios.roadmap import RoadMap
 from scenarios.scenario import Route, Scenario, Stage2Variant, instruction_for
 from scenarios.types import HISTORY_STEPS, STAGE_STEPS, ScenarioType

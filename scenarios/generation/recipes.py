@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from scenarios.generation import roads
-from scenarios.generation.expert import ExpertConfig, ReferencePath, blended_path
+from scenarios.generation.expert import ExpertConfig, blended_path
 from scenarios.generation.export import to_roadmap
 from scenarios.generation.roads import LaneIndex, RoadDesign, _rotate
 from scenarios.generation.signals import anchored, two_group_plan
@@ -28,6 +28,7 @@ from scenarios.generation.world import (
     World,
 )
 from scenarios.hwenv import IdmParameters, lane_id_of
+from scenarios.paths import ReferencePath
 from scenarios.types import EGO, HISTORY_STEPS, SIM_DT, AgentType, ScenarioType
 
 LEAD_IN = (HISTORY_STEPS + WARMUP_STEPS) * SIM_DT

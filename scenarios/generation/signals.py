@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from scenarios.types import LightState
 
 G, Y, R = LightState.GREEN, LightState.YELLOW, LightState.RED
@@ -64,10 +62,3 @@ def two_group_plan(green: tuple[float, float], yellow: float = 4.0, all_red: flo
 def anchored(plan: SignalPlan, phase: int, elapsed: float) -> SignalPlan:
     """The plan shifted so that at t = 0 phase ``phase`` has run for ``elapsed`` seconds."""
     return dataclasses.replace(plan, offset=plan.phase_start(phase) + elapsed)
-
-
-def sample_states(plan: SignalPlan | None, times: np.ndarray) -> np.ndarray:
-    """(num_groups, num_steps) int8 states at ``times`` (an empty array without a plan)."""
-    if plan is None:
-        return np.zeros((0, len(times)), dtype=np.int8)
-    return np.array([[int(s) for s in plan.states_at(float(t))] for t in times], dtype=np.int8).T.copy()

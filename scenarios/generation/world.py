@@ -8,11 +8,12 @@ from collections.abc import Callable
 import numpy as np
 from highway_env.vehicle.objects import Obstacle as HwObstacle
 
-from scenarios.generation.expert import Expert, ExpertConfig, Obstacle, ReferencePath
+from scenarios.generation.expert import Expert, ExpertConfig, Obstacle
 from scenarios.generation.roads import LaneIndex, RoadDesign
 from scenarios.generation.signals import SignalPlan
 from scenarios.geometry import wrap_angle
 from scenarios.hwenv import FastRoad, IdmParameters, ProxyVehicle, RoadUser, TrafficControl, TrafficVehicle, lane_id_of
+from scenarios.paths import ReferencePath
 from scenarios.roadmap import RoadMap
 from scenarios.types import EGO, FUTURE_STEPS, HISTORY_STEPS, SIM_DT, AgentType, LightState
 from scenarios.types import StateIndex as S

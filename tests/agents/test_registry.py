@@ -8,7 +8,6 @@ import pytest
 from agents import AGENTS, EgoStatus, Observation, Privileged, Trajectory, make_agent
 from agents.registry import AgentRegistry
 from metrics.scoring import score_frame
-from metrics.world import log_replay_frames
 from scenarios.suites import load_suite
 
 
@@ -64,7 +63,7 @@ def test_pdm_closed_agent_drives_well_on_mini():
             scene,
             scene.current_index,
             scene.current_ego_state,
-            log_replay_frames(scene, scene.current_index, 50),
+            scene.tracks.window(scene.current_index, 50),
             scene.ego.states,
         )
         obs = Observation(

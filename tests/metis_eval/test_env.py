@@ -104,7 +104,7 @@ def _stopped_ego_run(traffic: str) -> float:
     while not state.done:
         state, _ = core.step(state, stay)
         snap = state.agents[-1]
-        gaps.append(state.ego_state[0] - 1.127 - (snap.x[0] + 2.0))
+        gaps.append(state.ego_state[0] - 1.127 - (snap.x[0, 0] + 2.0))
     return min(gaps)
 
 

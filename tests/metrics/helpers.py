@@ -7,7 +7,8 @@ import shapely
 
 from metrics.ego_area import compute_ego_area
 from metrics.registry import MetricInput
-from metrics.world import AgentFrames, MapLayers, ScoringWorld, map_layers
+from metrics.world import MapLayers, ScoringWorld, map_layers
+from scenarios.logs import Tracks
 from scenarios.scenario import Route
 from scenarios.testing import world_w_map
 from scenarios.types import AgentType
@@ -46,7 +47,7 @@ def layers_w(*, with_light: bool = False, intersection: tuple[float, float] | No
     return layers
 
 
-def frames_of(boxes: list[dict], num_frames: int = 50) -> AgentFrames:
+def frames_of(boxes: list[dict], num_frames: int = 50) -> Tracks:
     n = len(boxes)
     t = np.arange(num_frames) * 0.1
     arrays = {k: np.zeros((n, num_frames)) for k in ("x", "y", "heading", "vx", "vy")}
@@ -54,7 +55,7 @@ def frames_of(boxes: list[dict], num_frames: int = 50) -> AgentFrames:
         arrays["x"][i] = b["x"] + b.get("vx", 0.0) * t
         arrays["y"][i] = b["y"] + b.get("vy", 0.0) * t
         arrays["vx"][i], arrays["vy"][i] = b.get("vx", 0.0), b.get("vy", 0.0)
-    return AgentFrames(
+    return Tracks(
         ids=np.arange(1, n + 1, dtype=np.int64),
         agent_type=np.array([int(b.get("type", AgentType.VEHICLE)) for b in boxes], dtype=np.int8),
         length=np.array([b.get("length", 4.0) for b in boxes]),
@@ -69,7 +70,7 @@ def world(
 ) -> ScoringWorld:
     frames = frames_of(boxes or [])
     if red is None:
-        red = np.zeros((frames.num_frames, len(layers.signalled)), dtype=bool)
+        red = np.zeros((frames.num_steps, len(layers.signalled)), dtype=bool)
     return ScoringWorld(layers, frames, red, np.zeros(11), history)
 
 

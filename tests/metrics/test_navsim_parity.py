@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from metrics.scoring import ScoringOptions, reference_plan, score_two_stage, two_stage_frames
-from metrics.world import log_replay_frames
 from scenarios.geometry import to_local
 from scenarios.suites import load_suite
 
@@ -49,7 +48,7 @@ def cv_plan(parent, spec) -> np.ndarray:
 def reference_of(spec, options: ScoringOptions):
     scene = spec.scenario
     start = scene.current_index
-    return reference_plan(scene, start, scene.ego.states[start], log_replay_frames(scene, start, 1), options)
+    return reference_plan(scene, start, scene.ego.states[start], scene.tracks.window(start, 1), options)
 
 
 @pytest.mark.parametrize("scene_id", sorted(fixture()))

@@ -12,7 +12,6 @@ import pytest
 from metrics.pdm.graph import bfs_roadblocks, centerline_lanes, correct_route, road_graph
 from metrics.pdm.path import PdmPath
 from metrics.scoring import ScoringOptions, reference_plan
-from metrics.world import log_replay_frames
 from scenarios.roadmap import MapArea, RoadMap
 from scenarios.testing import straight_lane, world_w_scenario
 from scenarios.types import AreaLayer
@@ -40,7 +39,7 @@ def chain_map(n: int = 4, length: float = 50.0) -> RoadMap:
 
 def pdm(scene, **kwargs):
     start = scene.current_index
-    frames = log_replay_frames(scene, start, 1)
+    frames = scene.tracks.window(start, 1)
     return reference_plan(scene, start, scene.ego.states[start], frames, ScoringOptions(**kwargs))
 
 

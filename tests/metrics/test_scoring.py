@@ -20,7 +20,6 @@ from metrics.scoring import (
     two_stage_frames,
     validate_plan,
 )
-from metrics.world import log_replay_frames
 from scenarios.testing import world_w_scenario
 from scenarios.types import AgentType
 
@@ -98,7 +97,7 @@ def test_ep_normalises_against_pdm_closed():
 
 def _pdm(scene):
     start = scene.current_index
-    return reference_plan(scene, start, scene.ego.states[start], log_replay_frames(scene, start, 1), ScoringOptions())
+    return reference_plan(scene, start, scene.ego.states[start], scene.tracks.window(start, 1), ScoringOptions())
 
 
 def test_pdm_closed_stops_for_a_stopped_vehicle_and_cruises_otherwise():
@@ -132,7 +131,7 @@ def test_closed_loop_stage_scores_the_executed_states():
     scene = world_w_scenario(speed=10.0)
     start = scene.current_index
     executed = scene.ego.states[start : start + 41]
-    frames = log_replay_frames(scene, start, 50)
+    frames = scene.tracks.window(start, 50)
     plans = [simulate_from(executed[5 * k], STRAIGHT) for k in range(8)]
     stage = score_stage(scene, start, executed, frames, history=None, plan_states=plans, human=True)
     assert stage.subscores["ec"] == 1.0 and stage.subscores["nc"] == 1.0 and stage.subscores["dac"] == 1.0

@@ -91,16 +91,16 @@ def ego(x0: float, y0: float = 0.0, v: float = 0.0) -> np.ndarray:
 
 def run(lanes, objects, ego_states, areas=()):
     frames = navsim_idm_rollout(scene(lanes, objects, areas), 0, ego_states, extra_frames=0)
-    assert len(frames) == STEPS
+    assert frames.num_steps == STEPS
     return frames
 
 
 def speeds(frames, row: int, times) -> list[float]:
-    return [float(np.hypot(frames[round(t * 10)].vx[row], frames[round(t * 10)].vy[row])) for t in times]
+    return [float(np.hypot(frames.vx[row, round(t * 10)], frames.vy[row, round(t * 10)])) for t in times]
 
 
 def xs(frames, row: int, times) -> list[float]:
-    return [float(frames[round(t * 10)].x[row]) for t in times]
+    return [float(frames.x[row, round(t * 10)]) for t in times]
 
 
 ROAD = [lane("a>b>0", (0.0, 0.0), (1000.0, 0.0))]
@@ -159,21 +159,19 @@ def test_h5a_who_is_simulated_frozen_absent_or_replayed():
         {"x": 60.0, "y": 5.0, "type": AgentType.PEDESTRIAN},  # replayed
     ]
     frames = run(wide, objects, ego(50.0, -30.0))
-    one = frames[1]
-    assert (one.x[0], one.y[0], one.heading[0]) == pytest.approx((50.300, 0.0, 0.0), abs=1e-3)
+    assert (frames.x[0, 1], frames.y[0, 1], frames.heading[0, 1]) == pytest.approx((50.300, 0.0, 0.0), abs=1e-3)
     assert speeds(frames, 0, [0.1, 4.0]) == pytest.approx([3.099, 6.645], abs=1e-3)
-    assert frames[40].x[0] == pytest.approx(69.398, abs=1e-3)
+    assert frames.x[0, 40] == pytest.approx(69.398, abs=1e-3)
     for k in range(1, STEPS):
-        f = frames[k]
-        assert f.valid.tolist() == [True, True, False, True, False, True], k
-        assert (f.x[1], f.y[1], f.vx[1]) == (80.0, 3.5, 3.0)
-        assert (f.x[5], f.y[5]) == (60.0, 5.0)
-    assert frames[0].valid.all()  # frame 0 is the raw log
+        assert frames.valid[:, k].tolist() == [True, True, False, True, False, True], k
+        assert (frames.x[1, k], frames.y[1, k], frames.vx[1, k]) == (80.0, 3.5, 3.0)
+        assert (frames.x[5, k], frames.y[5, k]) == (60.0, 5.0)
+    assert frames.valid[:, 0].all()  # frame 0 is the raw log
 
 
 def test_h5b_a_vehicle_snapped_onto_the_ego_is_dropped_but_stays_in_frame_0():
     frames = run(ROAD, [{"x": 56.0, "v": 0.0}, {"x": 30.0, "v": 5.0}], ego(50.0))
-    assert frames[0].valid[0] and not any(f.valid[0] for f in frames[1:])
+    assert frames.valid[0, 0] and not frames.valid[0, 1:].any()
     assert speeds(frames, 1, [0.1, 4.0]) == pytest.approx([4.963, 1.236], abs=1e-3)
 
 
@@ -191,8 +189,8 @@ def test_h5d_the_unwrapped_heading_puts_an_agent_on_the_opposite_connector():
     frames = run(
         [road, same, opposite], [{"x": 50.0, "y": -1.0, "heading": 3.1, "v": 5.0}], ego(50.0, -40.0), (junction,)
     )
-    assert (frames[1].x[0], frames[1].y[0], frames[1].heading[0]) == pytest.approx((50.5, 0.0, 0.0), abs=1e-3)
-    assert frames[40].x[0] > 55.0  # it drives +x, the wrong way
+    assert (frames.x[0, 1], frames.y[0, 1], frames.heading[0, 1]) == pytest.approx((50.5, 0.0, 0.0), abs=1e-3)
+    assert frames.x[0, 40] > 55.0  # it drives +x, the wrong way
 
 
 @pytest.mark.parametrize(
