@@ -345,13 +345,7 @@ def score_two_stage(
     stage-2 starts (sigma^2 = 0.1 m^2); "now" variants pair with t0, "prev" ones with t0 - 0.5 s.
     """
     specs = two_stage_frames(scenario)
-    missing = [spec.key for spec in specs if spec.key not in plans]
-    if missing:
-        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
-    scores = {
-        spec.key: score_frame(spec.scenario, validate_plan(plans[spec.key], f"plan[{spec.key}]"), options=options)
-        for spec in specs
-    }
+    scores = _score_frames(scenario, specs, plans, options)
     scores = _pair_ec(scores, len(scenario.variants))
     k = len(scenario.variants)
     if k == 0:
@@ -394,14 +388,7 @@ def score_one_stage(
     scenario: Scenario, plans: Mapping[str, object], options: ScoringOptions = ScoringOptions()
 ) -> OneStageScore:
     """Score a scene from the plans of :func:`one_stage_frames` (``run_pdm_score_one_stage.py``)."""
-    specs = one_stage_frames(scenario)
-    missing = [spec.key for spec in specs if spec.key not in plans]
-    if missing:
-        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
-    scores = {
-        spec.key: score_frame(spec.scenario, validate_plan(plans[spec.key], f"plan[{spec.key}]"), options=options)
-        for spec in specs
-    }
+    scores = _score_frames(scenario, one_stage_frames(scenario), plans, options)
     scores = _pair_ec(scores, 0)
     orig = scores["orig"]
     return OneStageScore(scores, orig.epdms, dict(orig.subscores), orig.pdms)
@@ -414,6 +401,19 @@ def score_pseudo(
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
     return (score_one_stage if protocol == "one-stage" else score_two_stage)(scenario, plans, options)
+
+
+def _score_frames(
+    scenario: Scenario, specs: list[FrameSpec], plans: Mapping[str, object], options: ScoringOptions
+) -> dict[str, FrameScore]:
+    """Every frame's plan scored; a missing or bad plan raises :class:`PlanError` naming the frame."""
+    missing = [spec.key for spec in specs if spec.key not in plans]
+    if missing:
+        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
+    return {
+        spec.key: score_frame(spec.scenario, validate_plan(plans[spec.key], f"plan[{spec.key}]"), options=options)
+        for spec in specs
+    }
 
 
 def _plan_end(frame: FrameScore, logged: np.ndarray) -> np.ndarray:
