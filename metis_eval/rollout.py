@@ -67,8 +67,10 @@ class RolloutOptions:
         camera: Camera settings for agents that ask for images.
         bev: BEV settings for agents that ask for a raster.
         batch_size: Scenes stepped in lockstep (one ``act_batch`` per step).
-        step_scores: Score every closed-loop plan one-shot (the per-step sub-scores recordings
-            show); off, only the stages are scored.
+        step_scores: Also score every closed-loop plan one-shot from where it was issued (the
+            per-step sub-scores and reward recordings then show). Diagnostics only: no scene or
+            stage score reads them, so they are off by default and can be computed afterwards
+            from a recording (``metis-eval replay FILE --step-scores``).
         step_timeout: Seconds one planning call may take; past it the scenes of that call end
             with outcome ``timeout`` (None: no limit). Enforced with SIGALRM, so only in the main
             thread, and a call stuck inside C code is interrupted when it returns to Python.
@@ -82,7 +84,7 @@ class RolloutOptions:
     camera: CameraConfig = CameraConfig()
     bev: BevConfig = BevConfig()
     batch_size: int = 1
-    step_scores: bool = True
+    step_scores: bool = False
     step_timeout: float | None = None
 
     def __post_init__(self) -> None:

@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
-from metis_eval.recording import Recording, read_recording, rescore
+from metis_eval.recording import Recording, read_recording, rescore, step_scores
 from metis_eval.rollout import HEADLINE
 from scenarios.mcap_util import McapFileError
 
@@ -32,6 +32,10 @@ def replay(
         Path | None, typer.Option(help="Write a top-down animation (.gif, .mp4) or picture (.png).")
     ] = None,
     tolerant: Annotated[bool, typer.Option(help="Recover what a truncated file holds instead of refusing it.")] = False,
+    step_scores_: Annotated[
+        bool,
+        typer.Option("--step-scores", help="Score every closed-loop plan one-shot from where it was issued."),
+    ] = False,
     format: Annotated[str, typer.Option(help="table or json.")] = "table",
 ) -> None:
     """Print a recording's scene, agent, outcome and scores; optionally re-score and render it."""
@@ -52,6 +56,12 @@ def replay(
             found = rescore(recording)
             summary["rescore"] = {"ok": found.ok, "checked": found.checked, "differences": list(found.differences)}
             code = 0 if found.ok else 1
+    if step_scores_:
+        try:
+            summary["step_scores"] = step_scores(recording)
+        except ValueError as err:
+            console.print(f"[red]error:[/] {err}")
+            raise typer.Exit(2) from None
     if render is not None:
         _render(recording, render)
         summary["render"] = str(render)
@@ -108,6 +118,12 @@ def _print(summary: dict[str, Any]) -> None:
         for s in summary["stages"]:
             cells = [f"{100 * s['subscores'][k]:.1f}" if k in s["subscores"] else "-" for k in HEADLINE]
             table.add_row(str(s["stage"]), f"{100 * s['epdms']:.1f}", f"{100 * s['pdms']:.1f}", *cells)
+        out.print(table)
+    if "step_scores" in summary:
+        table = Table("stage", "step", "EPDMS", *HEADLINE, title="one-shot score of every plan")
+        for row in summary["step_scores"]:
+            cells = [f"{100 * row['subscores'][k]:.1f}" if k in row["subscores"] else "-" for k in HEADLINE]
+            table.add_row(str(row["stage"]), str(row["step"]), f"{100 * row['epdms']:.1f}", *cells)
         out.print(table)
     if "rescore" in summary:
         found = summary["rescore"]

@@ -53,6 +53,9 @@ def score(
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a private local Ray).")] = None,
     num_scenes: Annotated[int | None, typer.Option(min=1, help="Score only the first N scenes.")] = None,
     record: Annotated[bool, typer.Option(help="Write an MCAP recording per scene.")] = True,
+    step_scores: Annotated[
+        bool, typer.Option(help="Also score every closed-loop plan one-shot (diagnostics in the recordings).")
+    ] = False,
     step_timeout: Annotated[float, typer.Option(help="Seconds per planning call before its scenes time out.")] = 600.0,
     threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
     root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,
@@ -75,6 +78,7 @@ def score(
             root=str(root) if root is not None else None,
             num_scenes=num_scenes,
             record=record,
+            step_scores=step_scores,
             step_timeout=step_timeout,
         )
         execution = Execution(workers=workers, batch_size=batch_size, backend=backend, address=address, threads=threads)

@@ -25,7 +25,7 @@ _TOP = {
     "execution",
     "entries",
 }
-_ENTRY = {"name", "agent", "checkpoint", "options", "note"}
+_ENTRY = {"name", "agent", "checkpoint", "options", "note", "step_scores"}
 _EXECUTION = {"workers", "batch_size", "backend", "address", "threads"}
 
 
@@ -43,6 +43,7 @@ class Entry:
         checkpoint: Checkpoint directory, relative to the config file (or absolute).
         options: Agent options.
         note: Free text shown under the table.
+        step_scores: Score this entry's closed-loop plans one-shot too (diagnostics in recordings).
     """
 
     name: str
@@ -50,6 +51,7 @@ class Entry:
     checkpoint: str | None = None
     options: tuple[tuple[str, Any], ...] = ()
     note: str = ""
+    step_scores: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +104,7 @@ class Leaderboard:
                         root=self.root,
                         num_scenes=self.num_scenes,
                         record=self.record,
+                        step_scores=entry.step_scores,
                     )
                     out.append((entry, suite, mode, config))
         return out
@@ -135,7 +138,8 @@ def _entry(path: Path, index: int, data: Any) -> Entry:
         checkpoint = str((path.parent / checkpoint) if not os.path.isabs(checkpoint) else Path(checkpoint))
     options = _typed(path, f"{where}.options", data.get("options", {}), dict, "a table of agent options")
     note = _typed(path, f"{where}.note", data.get("note", ""), str, "a string")
-    return Entry(name, agent, checkpoint, tuple(sorted(options.items())), note)
+    step_scores = _typed(path, f"{where}.step_scores", data.get("step_scores", False), bool, "true or false")
+    return Entry(name, agent, checkpoint, tuple(sorted(options.items())), note, step_scores)
 
 
 def load_leaderboard(path: str | os.PathLike) -> Leaderboard:

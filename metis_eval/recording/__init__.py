@@ -2,7 +2,7 @@
 
 from metis_eval.recording.reader import FrameRecord, Recording, StageStart, StepRecord, read_recording
 from metis_eval.recording.recorder import McapRecorder, recording_path
-from metis_eval.recording.rescore import Rescored, rescore
+from metis_eval.recording.rescore import Rescored, rescore, step_scores
 
 __all__ = [
     "FrameRecord",
@@ -14,4 +14,5 @@ __all__ = [
     "read_recording",
     "recording_path",
     "rescore",
+    "step_scores",
 ]

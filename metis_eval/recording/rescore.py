@@ -171,13 +171,12 @@ def _env_config(data: dict[str, Any]) -> EnvConfig:
     )
 
 
-def _replay_stage(recording: Recording, stage: StageStart, steps: list[StepRecord], compare: _Compare) -> core.SimState:
-    """Rebuild a stage's ``SimState`` tick by tick, re-checking tracking and step scores."""
-    config = _env_config(stage.config)
+def _stage_state(recording: Recording, stage: StageStart, config: EnvConfig) -> core.SimState:
+    """The ``SimState`` a recorded stage started from."""
     ego = np.zeros((STAGE_STEPS + 1, 11))
     valid = np.zeros(STAGE_STEPS + 1, dtype=bool)
     ego[0], valid[0] = stage.ego, True
-    state = core.SimState(
+    return core.SimState(
         recording.scenario,
         config,
         stage.start,
@@ -191,9 +190,33 @@ def _replay_stage(recording: Recording, stage: StageStart, steps: list[StepRecor
         stage.stage,
         recording.scenario.ego.states,
     )
+
+
+def _replay_stage(recording: Recording, stage: StageStart, steps: list[StepRecord], compare: _Compare) -> core.SimState:
+    """Rebuild a stage's ``SimState`` tick by tick, re-checking tracking and step scores."""
+    state = _stage_state(recording, stage, _env_config(stage.config))
     for record in steps:
         state = _replay_step(state, record, compare)
     return state
+
+
+def _advance(state: core.SimState, record: StepRecord) -> core.SimState:
+    """The state after a recorded plan's driven ticks (ego and agents as recorded)."""
+    ticks = len(record.ego)
+    ego, valid = state.ego.copy(), state.ego_valid.copy()
+    rows = slice(state.step - state.start + 1, state.step - state.start + 1 + ticks)
+    ego[rows], valid[rows] = record.ego, True
+    plan = core.PlanRecord(
+        record.step, record.plan, record.issued_from, record.logged_start, record.plan_info, state.config.lqr
+    )
+    return dataclasses.replace(
+        state,
+        step=state.step + ticks,
+        ego=ego,
+        ego_valid=valid,
+        agents=(*state.agents, *record.agents),
+        plans=(*state.plans, plan),
+    )
 
 
 def _replay_step(state: core.SimState, record: StepRecord, compare: _Compare) -> core.SimState:
@@ -206,20 +229,7 @@ def _replay_step(state: core.SimState, record: StepRecord, compare: _Compare) ->
         record.issued_from, record.plan, logged_start=record.logged_start, steps=ticks, params=params
     )
     compare.array(f"{where}: driven ego ticks vs re-tracked plan", record.ego, tracked[1 : ticks + 1])
-    ego, valid = state.ego.copy(), state.ego_valid.copy()
-    rows = slice(state.step - state.start + 1, state.step - state.start + 1 + ticks)
-    ego[rows], valid[rows] = record.ego, True
-    plan = core.PlanRecord(
-        record.step, record.plan, record.issued_from, record.logged_start, record.plan_info, state.config.lqr
-    )
-    after = dataclasses.replace(
-        state,
-        step=state.step + ticks,
-        ego=ego,
-        ego_valid=valid,
-        agents=(*state.agents, *record.agents),
-        plans=(*state.plans, plan),
-    )
+    after = _advance(state, record)
     reward, subscores = core.plan_reward(state, after, record.plan)
     compare.value(f"{where}: reward", record.reward, float(reward))
     compare.scores(f"{where}: subscores", record.subscores, subscores)
@@ -229,6 +239,29 @@ def _replay_step(state: core.SimState, record: StepRecord, compare: _Compare) ->
             compare.value(f"{where}: event {name}", record.events.get(name), _plain(events.get(name)))
     ended = after.step >= after.start + STAGE_STEPS or _terminates(after, record)
     return dataclasses.replace(after, done=ended)
+
+
+def step_scores(recording: Recording) -> list[dict[str, Any]]:
+    """Every closed-loop plan's one-shot scores, computed from the recording (``replay --step-scores``).
+
+    Each plan is scored as NAVSIM would score it from the state it was issued in: EPDMS and
+    sub-scores against the log (log traffic) or the agents then moving at constant velocity.
+
+    Raises:
+        ValueError: For a pseudo-mode recording (its frames are scored one-shot already).
+    """
+    if recording.mode != "closed-loop":
+        raise ValueError(f"{recording.path}: step scores are for closed-loop recordings; pseudo frames are scored")
+    out = []
+    for stage in recording.stages:
+        config = dataclasses.replace(_env_config(stage.config), reward="epdms")
+        state = _stage_state(recording, stage, config)
+        for record in (s for s in recording.steps if s.stage == stage.stage):
+            after = _advance(state, record)
+            epdms, subscores = core.plan_reward(state, after, record.plan)
+            out.append({"stage": stage.stage, "step": record.step, "epdms": float(epdms), "subscores": subscores})
+            state = after
+    return out
 
 
 def _terminates(state: core.SimState, record: StepRecord) -> bool:

@@ -56,6 +56,8 @@ class ScoreConfig:
         human_filter: ``post_fix``, ``pre_fix`` or ``off``.
         num_scenes: Score only the first N scenes of the suite (None: all).
         record: Write an MCAP per scene.
+        step_scores: Score every closed-loop plan one-shot too (recordings show it; no scored
+            number depends on it, so it is not part of the config hash).
         camera_every: Camera frame every N plans in recordings.
         step_timeout: Seconds an agent may take for one planning call before its scenes time out.
     """
@@ -72,6 +74,7 @@ class ScoreConfig:
     human_filter: str = "post_fix"
     num_scenes: int | None = None
     record: bool = True
+    step_scores: bool = False
     camera_every: int = 1
     step_timeout: float = 600.0
 

@@ -134,6 +134,7 @@ def run_chunk(agent, identity: RunIdentity, suite: Suite, task: Task, run_dir: P
         human_filter=config.human_filter,
         batch_size=max(1, len(task.scene_ids)),
         step_timeout=config.step_timeout,
+        step_scores=config.step_scores,
     )
     rows, scenes = [], []
     for scene_id in task.scene_ids:

@@ -120,3 +120,13 @@ def test_leaderboard_configs_override_protocol_and_traffic(tmp_path):
     typo.write_text('protocl = "one-stage"\n[[entries]]\nname = "h"\nagent = "human"\n')
     with pytest.raises(LeaderboardConfigError, match="did you mean 'protocol'"):
         load_leaderboard(typo)
+
+
+def test_step_scores_change_no_scored_number_so_not_the_config_hash(tmp_path):
+    assert ScoreConfig(agent="human", step_scores=True).config_hash("") == ScoreConfig(agent="human").config_hash("")
+    config = tmp_path / "board.toml"
+    config.write_text('[[entries]]\nname = "h"\nagent = "human"\nstep_scores = true\n')
+    assert all(c.step_scores for *_, c in load_leaderboard(config).cells())
+    config.write_text('[[entries]]\nname = "h"\nagent = "human"\nstep_scores = "yes"\n')
+    with pytest.raises(LeaderboardConfigError, match="step_scores: expected true or false"):
+        load_leaderboard(config)

@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from agents import make_agent
 from metis_eval.cli.main import app
-from metis_eval.recording import McapRecorder, read_recording, rescore
+from metis_eval.recording import McapRecorder, read_recording, rescore, step_scores
 from metis_eval.rollout import RolloutOptions, run_scenes
 from scenarios.mcap_util import McapFileError, read_all_strict
 from scenarios.suites import load_suite
@@ -283,3 +283,21 @@ def test_metis_with_video_records_predicted_frames(tmp_path, mini):
     height, width = agent.policy.config.image_height, agent.policy.config.image_width
     assert image.size == (8 * width, height)  # the 8 future frames side by side
     assert read_recording(paths[0]).header["checkpoint_sha256"] == agent.checkpoint_sha256
+
+
+def test_step_scores_are_opt_in_and_computable_from_a_recording(tmp_path, mini):
+    scene = [mini[SCENES[0]]]
+    plain, results, _ = record(tmp_path / "plain", make_agent("constant_velocity"), scene, "closed-loop")
+    scored, with_steps, _ = record(
+        tmp_path / "steps", make_agent("constant_velocity"), scene, "closed-loop", step_scores=True
+    )
+    assert results[0].epdms == with_steps[0].epdms  # no scored number reads them
+    bare, full = read_recording(plain[0]), read_recording(scored[0])
+    assert all(s.subscores == {} and s.reward == 0.0 for s in bare.steps)
+    assert all(s.subscores for s in full.steps) and rescore(bare).ok and rescore(full).ok
+    computed = step_scores(bare)
+    assert [(c["step"], c["epdms"], c["subscores"]) for c in computed] == [
+        (s.step, s.reward, s.subscores) for s in full.steps
+    ]
+    cli = CliRunner().invoke(app, ["replay", str(plain[0]), "--step-scores", "--format", "json"])
+    assert cli.exit_code == 0 and len(json.loads(cli.stdout)["step_scores"]) == len(full.steps)
