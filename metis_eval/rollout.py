@@ -42,7 +42,6 @@ from metrics.scoring import (
     protocol_frames,
     score_pseudo,
 )
-from metrics.traffic import traffic_policy
 from scenarios.scenario import Scenario
 from scenarios.types import STAGE_STEPS
 
@@ -99,7 +98,7 @@ class RolloutOptions:
     @property
     def scoring(self) -> ScoringOptions:
         """Scoring options for the metrics package."""
-        return ScoringOptions(human_filter=self.human_filter, traffic=traffic_policy(self.traffic), lqr=self.lqr)
+        return ScoringOptions.for_traffic(self.traffic, human_filter=self.human_filter, lqr=self.lqr)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,8 +10,7 @@ import numpy as np
 import shapely
 
 from metrics.registry import METRICS, MetricInput, MetricResult, none_found
-from metrics.world import ego_corners
-from scenarios.logs import Tracks
+from metrics.world import ScoringWorld, ego_corners
 from scenarios.types import AgentType
 
 STOPPED_SPEED = 0.05  # m/s, ego and track (nuplan v1.2)
@@ -24,34 +23,40 @@ STOPPED_EGO, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL = range(5)
 COLLISION_TYPES = ("stopped_ego", "stopped_track", "active_rear", "active_front", "active_lateral")
 
 
-def overlaps(ego_corners_: np.ndarray, ego_frames: np.ndarray, frames: Tracks) -> tuple[np.ndarray, np.ndarray]:
+def overlaps(
+    ego_corners_: np.ndarray, ego_frames: np.ndarray, ego_worlds: np.ndarray, world: ScoringWorld
+) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (ego box index, agent row) whose boxes intersect (touching counts) in the same frame.
 
-    A vectorised bounding-circle test picks candidate pairs; shapely decides each candidate
-    exactly, so results equal an all-pairs shapely test.
+    Each ego box meets only the agents of its own world. A vectorised bounding-circle test picks
+    candidate pairs; shapely decides each candidate exactly, so results equal an all-pairs
+    shapely test.
 
     Args:
         ego_corners_: (N, 4, 2) ego box corners.
         ego_frames: (N,) the agent frame each ego box is compared at.
+        ego_worlds: (N,) the world of each ego box.
+        world: The worlds.
     """
-    n, a = ego_corners_.shape[0], frames.num_agents
+    frames, a = world.frames, world.agents_per_world
+    n = ego_corners_.shape[0]
     if n == 0 or a == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     centers = ego_corners_.mean(axis=1)  # (N, 2)
     ego_radius = np.linalg.norm(ego_corners_[:, 0] - centers, axis=1)
-    agent_radius = np.hypot(frames.length, frames.width) / 2.0
-    ax, ay = frames.x[:, ego_frames].T, frames.y[:, ego_frames].T  # (N, A)
-    near = (ax - centers[:, :1]) ** 2 + (ay - centers[:, 1:]) ** 2 <= (
-        ego_radius[:, None] + agent_radius[None] + 1e-6
-    ) ** 2
-    near &= frames.valid[:, ego_frames].T
-    ego_idx, agent_rows = np.nonzero(near)
+    rows = ego_worlds[:, None] * a + np.arange(a)  # (N, A) agent rows of each box's world
+    ax, ay = frames.x[rows, ego_frames[:, None]], frames.y[rows, ego_frames[:, None]]
+    agent_radius = np.hypot(frames.length, frames.width)[rows] / 2.0
+    near = (ax - centers[:, :1]) ** 2 + (ay - centers[:, 1:]) ** 2 <= (ego_radius[:, None] + agent_radius + 1e-6) ** 2
+    near &= frames.valid[rows, ego_frames[:, None]]
+    ego_idx, slot = np.nonzero(near)
     if ego_idx.size == 0:
-        return ego_idx, agent_rows
+        return ego_idx, slot
+    agent_rows = rows[ego_idx, slot]
     agent_corners = frames.corners[agent_rows, ego_frames[ego_idx]]
     maybe = ~clearly_separated(ego_corners_[ego_idx], agent_corners)
-    ego_idx, agent_rows = ego_idx[maybe], agent_rows[maybe]
-    hit = shapely.intersects(shapely.polygons(ego_corners_[ego_idx]), frames.polygons[agent_rows, ego_frames[ego_idx]])
+    ego_idx, agent_rows, agent_corners = ego_idx[maybe], agent_rows[maybe], agent_corners[maybe]
+    hit = shapely.intersects(shapely.polygons(ego_corners_[ego_idx]), shapely.polygons(agent_corners))
     return ego_idx[hit], agent_rows[hit]
 
 
@@ -105,7 +110,8 @@ def no_at_fault_collision(inputs: MetricInput) -> MetricResult:
     states, frames, area = inputs.states, inputs.world.frames, inputs.area
     p, t = states.shape[:2]
     corners = ego_corners(states)
-    ego_idx, agent_rows = overlaps(corners.reshape(-1, 4, 2), np.tile(np.arange(t), p), frames)
+    worlds = np.repeat(inputs.world.worlds(p), t)
+    ego_idx, agent_rows = overlaps(corners.reshape(-1, 4, 2), np.tile(np.arange(t), p), worlds, inputs.world)
     value = np.ones(p)
     first = none_found(p)
     culprit = np.full(p, -1, dtype=np.int64)
@@ -119,7 +125,8 @@ def no_at_fault_collision(inputs: MetricInput) -> MetricResult:
         bumper = shapely.LineString([corners[pi, ti, 0], corners[pi, ti, 3]])
         is_agent = frames.agent_type[a] != AgentType.STATIC
         center = np.array([frames.x[a, ti], frames.y[a, ti]])
-        collision = classify(states[pi, ti], bumper, frames.polygons[a, ti], center, is_agent, frames.initial_speed[a])
+        agent_poly = shapely.polygons(frames.corners[a, ti])
+        collision = classify(states[pi, ti], bumper, agent_poly, center, is_agent, frames.initial_speed[a])
         at_fault = collision in (STOPPED_TRACK, ACTIVE_FRONT) or (
             collision == ACTIVE_LATERAL and (area.multiple_lanes[pi, ti] or area.non_drivable[pi, ti])
         )
@@ -144,7 +151,8 @@ def _ttc(inputs: MetricInput, last_step: int) -> MetricResult:
     dx, dy = shift * np.cos(base[..., 2])[..., None], shift * np.sin(base[..., 2])[..., None]
     corners = ego_corners(base)[:, :, None] + np.stack([dx, dy], axis=-1)[:, :, :, None, :]  # (P, S, F, 4, 2)
     frame_of = (steps[:, None] + offsets[None]).reshape(-1)
-    ego_idx, agent_rows = overlaps(corners.reshape(-1, 4, 2), np.tile(frame_of, p), frames)
+    worlds = np.repeat(inputs.world.worlds(p), len(frame_of))
+    ego_idx, agent_rows = overlaps(corners.reshape(-1, 4, 2), np.tile(frame_of, p), worlds, inputs.world)
     value, first = np.ones(p), none_found(p)
     culprit = np.full(p, -1, dtype=np.int64)
     per_prop = len(steps) * len(offsets)

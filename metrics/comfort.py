@@ -115,12 +115,15 @@ def history_comfort(inputs: MetricInput) -> MetricResult:
     The 55 samples are treated as evenly spaced at 0.1 s, as NAVSIM does, although the real gap
     between the last history sample (-0.2 s) and t = 0 is 0.2 s. Without history HC is 1.
     """
-    history = inputs.world.history
-    p = inputs.num_proposals
-    if history is None:
-        return MetricResult(np.ones(p), none_found(p))
-    full = np.concatenate([np.broadcast_to(history, (p, *history.shape)), inputs.states], axis=1)
-    return _comfort_result(hc_signals(full), offset=history.shape[0])
+    world, p = inputs.world, inputs.num_proposals
+    worlds = world.worlds(p)
+    with_past = world.has_history[worlds]
+    value, first = np.ones(p), none_found(p)
+    if with_past.any():
+        full = np.concatenate([world.history[worlds[with_past]], inputs.states[with_past]], axis=1)
+        judged = _comfort_result(hc_signals(full), offset=world.history.shape[1])
+        value[with_past], first[with_past] = judged.value, judged.first_step
+    return MetricResult(value, first)
 
 
 @METRICS.register("c", values="binary", description="comfort (v1)")

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import shapely
 
-from metrics.world import MapLayers, ego_centers, ego_corners
+from metrics.world import ScoringWorld, ego_centers, ego_corners
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,20 +53,27 @@ def points_within(points: np.ndarray, polygons: np.ndarray) -> np.ndarray:
     return out
 
 
-def compute_ego_area(states: np.ndarray, layers: MapLayers) -> EgoArea:
-    """Ego-area flags for (P, T, 11) rear-axle states."""
+def compute_ego_area(states: np.ndarray, world: ScoringWorld) -> EgoArea:
+    """Ego-area flags for (P, T, 11) rear-axle states, each proposal against its own world's view.
+
+    Every point is tested once against every polygon of the map; each world's view then keeps
+    the polygons of its own drivable map.
+    """
     p, t = states.shape[:2]
+    layers, view = world.layers, world.view.take(world.worlds(p))  # (P, ...) selections
     corners = ego_corners(states).reshape(-1, 2)  # (P*T*4, 2)
-    n_lanes = len(layers.lanes)
-    in_lane = points_within(corners, layers.lanes).reshape(p, t, 4, n_lanes)
+    in_lane = points_within(corners, layers.lanes).reshape(p, t, 4, -1) & view.lane_active[:, None, None, :]
     corners_per_lane = in_lane.sum(axis=2)  # (P, T, L)
     lanes_touched = (corners_per_lane > 0).sum(axis=2)
     multiple = (lanes_touched >= 2) & ~(corners_per_lane == 4).any(axis=2)
-    in_drivable = points_within(corners, layers.drivable).any(axis=1).reshape(p, t, 4)
-    non_drivable = ~in_drivable.all(axis=2)
+    in_drivable = points_within(corners, layers.drivable).reshape(p, t, 4, -1) & view.drivable_active[:, None, None, :]
+    non_drivable = ~in_drivable.any(axis=3).all(axis=2)
     centers = ego_centers(states).reshape(-1, 2)
-    center_lanes = points_within(centers, layers.lanes)
-    off_route = ~(center_lanes & layers.lane_on_route[None]).any(axis=1).reshape(p, t)
-    center_int = points_within(centers, layers.intersections).any(axis=1).reshape(p, t)
-    axle_int = points_within(states[..., :2].reshape(-1, 2), layers.intersections).any(axis=1).reshape(p, t)
+    on_route = (view.lane_active & view.lane_on_route)[:, None, :]
+    center_lanes = points_within(centers, layers.lanes).reshape(p, t, -1)
+    off_route = ~(center_lanes & on_route).any(axis=2)
+    intersections = view.intersection_active[:, None, :]
+    center_int = (points_within(centers, layers.intersections).reshape(p, t, -1) & intersections).any(axis=2)
+    axle = states[..., :2].reshape(-1, 2)
+    axle_int = (points_within(axle, layers.intersections).reshape(p, t, -1) & intersections).any(axis=2)
     return EgoArea(multiple, non_drivable, off_route, center_int, axle_int)

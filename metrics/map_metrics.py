@@ -59,7 +59,7 @@ def traffic_light_compliance(inputs: MetricInput) -> MetricResult:
     boxes = ego_polygon(inputs.states).reshape(-1)
     ego_idx, connector = shapely.STRtree(world.layers.signalled).query(boxes, predicate="intersects")
     proposal, step = np.divmod(ego_idx, t)
-    red = world.red[step, connector]
+    red = world.red[world.worlds(p)[proposal], step, connector]
     violations = np.zeros((p, t), dtype=bool)
     violations[proposal[red], step[red]] = True
     value = np.where(violations.any(axis=1), 0.0, 1.0)
@@ -74,7 +74,8 @@ def lane_keeping(inputs: MetricInput) -> MetricResult:
     """
     centers = ego_centers(inputs.states)
     p, t = centers.shape[:2]
-    deviation = shapely.distance(inputs.world.layers.centerline, shapely.points(centers.reshape(-1, 2))).reshape(p, t)
+    lines = inputs.world.view.centerlines[inputs.world.worlds(p)]  # (P,) each proposal's centreline
+    deviation = shapely.distance(lines[:, None], shapely.points(centers))
     skip = inputs.area.center_in_intersection
     over = (deviation > LK_DEVIATION) & ~skip
     reset = ~skip & ~over

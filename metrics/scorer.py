@@ -41,7 +41,7 @@ def score_proposals(
         (name -> result, the ego-area flags).
     """
     validate_states(states)
-    area = compute_ego_area(states, world.layers)
+    area = compute_ego_area(states, world)
     results: dict[str, MetricResult] = {}
     for spec in registry.resolve(names):
         results[spec.name] = spec.fn(MetricInput(states, world, area, results))

@@ -1,8 +1,11 @@
-"""The scoring entry points: one frame, NAVSIM's one- and two-stage pseudo-simulation, closed-loop stages.
+"""The scoring entry points: frames in batches, NAVSIM's one- and two-stage pseudo-simulation, closed-loop stages.
 
-- :func:`score_frame` scores one plan from one start (NAVSIM's ``pdm_score``): it tracks the
-  plan, runs the traffic policy, scores agent and PDM-Closed jointly (for EP), and applies the
-  false-positive filter against the logged human on original scenes.
+- :func:`score_frames` scores the plans of several frames of one scene in one tracking and one
+  scoring call (NAVSIM's ``pdm_score`` per frame): PDM-Closed's reference and the human filter's
+  pass come from the frame's :class:`~metrics.reference.FrameReference` (cached, see
+  :mod:`metrics.cache`); with log replay only the agent is scored, its EP normalised against the
+  cached reference; with reactive traffic the reference is scored next to the agent, in the
+  agent's world. :func:`score_frame` is the one-frame case.
 - :func:`protocol_frames` lists the frames a protocol needs plans for; :func:`score_one_stage`
   (navtest's protocol) and :func:`score_two_stage` (navhard's) combine their scores exactly as
   NAVSIM v2.2's ``run_pdm_score_one_stage.py`` and ``run_pdm_score.py``.
@@ -13,12 +16,11 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from metrics.aggregate import (
-    FilterOutcome,
     TwoStageAggregate,
     epdms,
     human_filter,
@@ -26,89 +28,55 @@ from metrics.aggregate import (
     stage2_weights,
     two_stage,
 )
+from metrics.cache import references_for
 from metrics.comfort import EC_OVERLAP_SHIFT, extended_comfort
-from metrics.pdm.planner import PdmResult, pdm_closed
-from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
-from metrics.traffic import TrafficPolicy
-from metrics.world import (
-    FRAMES_V1,
-    ScoringWorld,
-    red_lights,
-    remove_initial_overlaps,
-    scoring_world,
+from metrics.options import PlanError, ScoringOptions, validate_plan
+from metrics.protocols import PROTOCOLS, FrameSpec, one_stage_frames, protocol_frames, two_stage_frames
+from metrics.reference import (
+    STAGE1,
+    FrameReference,
+    frame_world,
+    logged_human_stage,
+    reference_plan,
+    track_plans,
+    traffic_frames,
 )
+from metrics.scorer import ALL_METRICS, V1_METRICS, V2_METRICS, score_proposals
+from metrics.world import ScoringWorld, map_layers, red_lights
 from scenarios.geometry import to_world
 from scenarios.kinematics import (
-    VELOCITY_FITS,
     LqrParameters,
     interpolate_plan,
     lqr_parameters,
-    simulate_plans,
     simulate_reference,
     tracking_start_state,
 )
 from scenarios.logs import Tracks
 from scenarios.scenario import Scenario
-from scenarios.types import PLAN_POSES, LightState, SceneKind
 
-MAX_PLAN_EXTENT = 300.0  # m from the ego in 4 s (75 m/s): beyond this a plan is nonsense
-MAX_HEADING = 4.0 * np.pi
-
-
-class PlanError(ValueError):
-    """A plan cannot be scored; raised before any simulation."""
-
-
-def validate_plan(plan: object, name: str = "plan") -> np.ndarray:
-    """Check a plan and return it as a (8, 3) float64 array.
-
-    Raises:
-        PlanError: Naming what is wrong (type, shape, NaN/inf, absurd magnitudes).
-    """
-    try:
-        array = np.asarray(plan, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise PlanError(f"{name}: expected an (8, 3) array of numbers, found {type(plan).__name__} ({err})") from None
-    if array.shape != (PLAN_POSES, 3):
-        raise PlanError(
-            f"{name}: expected shape ({PLAN_POSES}, 3) (x, y, heading at t = 0.5 .. 4 s), found {array.shape}"
-        )
-    if not np.all(np.isfinite(array)):
-        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
-        raise PlanError(f"{name}: expected finite values, found {array[bad]} at pose {bad[0]}, column {bad[1]}")
-    extent = float(np.max(np.hypot(array[:, 0], array[:, 1])))
-    if extent > MAX_PLAN_EXTENT:
-        raise PlanError(
-            f"{name}: a pose lies {extent:.0f} m from the ego; at most {MAX_PLAN_EXTENT:.0f} m is plausible in 4 s"
-        )
-    if np.max(np.abs(array[:, 2])) > MAX_HEADING:
-        raise PlanError(f"{name}: heading {np.max(np.abs(array[:, 2])):.1f} rad is out of range (|heading| <= 4 pi)")
-    return array
-
-
-@dataclasses.dataclass(frozen=True)
-class ScoringOptions:
-    """Choices a scoring call makes.
-
-    Attributes:
-        human_filter: ``post_fix`` (default), ``pre_fix`` or ``off`` (NAVSIM_SCORING.md 4.3).
-        traffic: Traffic policy; None replays the log (overlaps at t = 0 removed).
-        lqr: ``navsim`` (default: the velocity-fit matrix NAVSIM v2.2 really builds) or
-            ``corrected`` (the textbook jerk penalty); see NAVSIM_SCORING.md section 10.
-    """
-
-    human_filter: str = "post_fix"
-    traffic: TrafficPolicy | None = None
-    lqr: str = "navsim"
-
-    def __post_init__(self) -> None:
-        if self.lqr not in VELOCITY_FITS:
-            raise ValueError(f"ScoringOptions.lqr: expected one of {VELOCITY_FITS}, found {self.lqr!r}")
-
-    @property
-    def lqr_params(self) -> LqrParameters:
-        """The tracker constants these options choose."""
-        return lqr_parameters(self.lqr)
+__all__ = [
+    "PROTOCOLS",
+    "FrameScore",
+    "FrameSpec",
+    "OneStageScore",
+    "PlanError",
+    "ScoringOptions",
+    "StageScore",
+    "TwoStageScore",
+    "one_stage_frames",
+    "plan_pair_ec",
+    "protocol_frames",
+    "reference_plan",
+    "score_frame",
+    "score_frames",
+    "score_one_stage",
+    "score_pseudo",
+    "score_stage",
+    "score_two_stage",
+    "simulate_from",
+    "two_stage_frames",
+    "validate_plan",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,34 +126,91 @@ class FrameScore:
         return dataclasses.replace(self, subscores=subscores, epdms=float(epdms(scored)))
 
 
-def _columns(results, index: int, names) -> dict[str, float]:
-    return {name: float(results[name].value[index]) for name in names}
+def _column(results, name: str, row: int) -> float:
+    return float(results[name].value[row])
 
 
-def _traffic_frames(scenario: Scenario, start: int, states: np.ndarray, options: ScoringOptions) -> Tracks | None:
-    if options.traffic is None:
-        return None
-    return options.traffic(scenario, start, states)
+def score_frames(
+    specs: Sequence[FrameSpec],
+    plans: Sequence[np.ndarray],
+    options: ScoringOptions = ScoringOptions(),
+    references: Sequence[FrameReference] | None = None,
+) -> list[FrameScore]:
+    """Score one plan per frame of one scene, all frames in one tracking and one scoring call.
 
-
-def reference_plan(
-    scenario: Scenario, start: int, ego_state: np.ndarray, frames: Tracks, options: ScoringOptions
-) -> PdmResult:
-    """PDM-Closed from ``ego_state`` at log step ``start`` among the objects of frame 0 of ``frames``.
-
-    It depends on the frame, not on the agent: NAVSIM computes it once, in the metric cache.
+    Args:
+        specs: The frames (their scenarios share a map and route).
+        plans: One (8, 3) plan per frame, ego frame at t0, already validated.
+        options: Filter, traffic policy, tracker, cache.
+        references: The frames' references (default: from the cache, built if missing).
     """
-    step = min(start, scenario.num_steps - 1)
+    if references is None:
+        references = references_for(specs, options)
+    egos = np.array([ref.ego_state for ref in references])
+    agents = track_plans(np.asarray(plans, dtype=np.float64), egos, options)
+    worlds = [
+        frame_world(spec.scenario, ref.start, traffic_frames(spec.scenario, ref.start, states, options), ref, "log")
+        for spec, ref, states in zip(specs, references, agents, strict=True)
+    ]
+    world, w = ScoringWorld.stack(worlds), len(worlds)
+    if options.reactive:  # the reference is judged among agents reacting to the agent, as in NAVSIM
+        states = np.concatenate([np.array([ref.reference_states for ref in references]), agents])
+        world, first = world.with_proposals(np.tile(np.arange(w), 2)), w
+    else:
+        floors = np.array([ref.floors() for ref in references])
+        world, first = world.with_proposals(np.arange(w), floors[:, 0], floors[:, 1]), 0
+        states = agents
+    results, _ = score_proposals(states, world, ALL_METRICS)
+    return [
+        _frame_score(spec, ref, np.asarray(plan, dtype=np.float64), agents[i], results, first + i, i, options)
+        for i, (spec, ref, plan) in enumerate(zip(specs, references, plans, strict=True))
+    ]
 
-    def is_red(group: int) -> bool:
-        return scenario.lights.state_of(group, step) == LightState.RED
 
-    return pdm_closed(scenario.roadmap, scenario.route, ego_state, frames, is_red, lqr=options.lqr_params)
+def _frame_score(spec, ref: FrameReference, plan, states, results, row: int, ref_row: int, options) -> FrameScore:
+    raw = {name: _column(results, name, row) for name in V2_METRICS}
+    outcome = human_filter(raw, ref.human, options.human_filter)
+    v1 = {name: _column(results, name, row) for name in ("nc", "dac", *V1_METRICS)}  # v1 has no filter
+    reference, reference_raw = _reference_columns(ref, results, row, ref_row, options)
+    details = _details(results, row) | {"ep.reference_raw_progress_m": reference_raw}
+    return FrameScore(
+        scene_id=spec.scenario.id,
+        start_index=ref.start,
+        subscores=outcome.columns,
+        v1=v1,
+        raw=raw,
+        human=ref.human,
+        filtered=outcome.changed,
+        epdms=float(epdms(outcome.scored | {"ec": None})),
+        pdms=float(pdms(v1)),
+        plan=plan,
+        states=states,
+        reference_states=ref.reference_states,
+        reference=reference,
+        first_steps={name: int(results[name].first_step[row]) for name in ALL_METRICS},
+        details=details,
+        filter_mode=options.human_filter,
+    )
 
 
-def _reference_states(reference: PdmResult, ego_state: np.ndarray, options: ScoringOptions) -> np.ndarray:
-    """(41, 11) PDM-Closed's output re-simulated from the true ego state, as the scorer does."""
-    return simulate_reference(reference.reference_poses[None], tracking_start_state(ego_state), options.lqr_params)[0]
+def _reference_columns(ref: FrameReference, results, row: int, ref_row: int, options) -> tuple[dict[str, float], float]:
+    """PDM-Closed's v2 columns in the agent's frame (its EP normalised jointly) and its raw progress."""
+    if options.reactive:
+        columns = {name: _column(results, name, ref_row) for name in V2_METRICS}
+        return columns, float(results["ep"].detail["raw_progress_m"][ref_row])
+    norm = float(results["ep"].detail["normaliser_m"][row])
+    ep = min(max(ref.raw_progress / norm, 0.0), 1.0) if norm > 5.0 else 1.0
+    return dict(ref.alone) | {"ep": ep}, ref.raw_progress
+
+
+def _details(results, row: int) -> dict[str, float]:
+    """The agent's per-metric debug values (colliding track, raw progress, EP's normaliser, ...)."""
+    out = {}
+    for name, result in results.items():
+        for key, values in result.detail.items():
+            if np.ndim(values) == 1:
+                out[f"{name}.{key}"] = float(values[row])
+    return out
 
 
 def score_frame(
@@ -194,127 +219,29 @@ def score_frame(
     *,
     start: int | None = None,
     options: ScoringOptions = ScoringOptions(),
-    reference: PdmResult | None = None,
+    reference: FrameReference | None = None,
 ) -> FrameScore:
     """Score one plan from ``start`` (default: the scene's current time).
-
-    Args:
-        scenario: The scene (original or synthetic).
-        plan: (8, 3) poses in the ego frame at t = 0.5 .. 4 s.
-        start: Log step the plan starts at.
-        options: Filter, traffic policy, tracker.
-        reference: PDM-Closed at this frame, if already computed (it does not depend on the plan).
 
     Raises:
         PlanError: For a bad plan, before anything is simulated.
     """
     plan = validate_plan(plan)
-    start = scenario.current_index if start is None else start
-    logged = scenario.ego.states[start]
-    if reference is None:
-        reference = reference_plan(scenario, start, logged, scenario.tracks.window(start, 1), options)
-    agent_states = simulate_plans(plan[None], logged, params=options.lqr_params)
-    frames = _traffic_frames(scenario, start, agent_states[0], options)
-    world = scoring_world(scenario, start, frames=frames, layers=reference.context.layers)
-    states = np.concatenate([_reference_states(reference, logged, options)[None], agent_states])
-    results, _ = score_proposals(states, world, ALL_METRICS)
-    raw = _columns(results, 1, V2_METRICS)
-    human = _human_columns(scenario, start, options, reference) if scenario.kind is SceneKind.ORIGINAL else None
-    outcome = human_filter(raw, human, options.human_filter)
-    return _frame(scenario.id, start, plan, states, results, raw, human, outcome, options.human_filter)
+    if start is not None and start != scenario.current_index:
+        scenario = dataclasses.replace(scenario, current_index=start)
+    spec = FrameSpec(f"frame@{scenario.current_index}", scenario)
+    return score_frames([spec], [plan], options, None if reference is None else [reference])[0]
 
 
-def _frame(scene_id, start, plan, states, results, raw, human, outcome: FilterOutcome, mode) -> FrameScore:
-    v1 = _columns(results, 1, ("nc", "dac", *V1_METRICS))  # NAVSIM v1 has no human filter
-    return FrameScore(
-        scene_id=scene_id,
-        start_index=start,
-        subscores=outcome.columns,
-        v1=v1,
-        raw=raw,
-        human=human,
-        filtered=outcome.changed,
-        epdms=float(epdms(outcome.scored | {"ec": None})),
-        pdms=float(pdms(v1)),
-        plan=plan,
-        states=states[1],
-        reference_states=states[0],
-        reference=_columns(results, 0, V2_METRICS),
-        first_steps={name: int(results[name].first_step[1]) for name in ALL_METRICS},
-        details=_details(results),
-        filter_mode=mode,
-    )
-
-
-def _details(results) -> dict[str, float]:
-    """The agent's per-metric debug values, and PDM-Closed's raw progress (``ep.reference_raw_progress_m``)."""
-    out = {}
-    for name, result in results.items():
-        for key, values in result.detail.items():
-            if np.ndim(values) == 1:
-                out[f"{name}.{key}"] = float(values[1])
-    out["ep.reference_raw_progress_m"] = float(results["ep"].detail["raw_progress_m"][0])
-    return out
-
-
-def _human_columns(
-    scenario: Scenario, start: int, options: ScoringOptions, reference: PdmResult
-) -> dict[str, float] | None:
-    """The logged human's v2 columns: its own tracking, traffic rollout, scored alone, no history."""
-    anchored = scenario if start == scenario.current_index else scenario.reanchored(start)
-    human_plan = anchored.human_future_poses
-    if human_plan is None:
-        return None
-    states = simulate_plans(human_plan[None], scenario.ego.states[start], params=options.lqr_params)
-    frames = _traffic_frames(scenario, start, states[0], options)
-    world = scoring_world(scenario, start, frames=frames, history=None, layers=reference.context.layers)
-    results, _ = score_proposals(states, world, V2_METRICS)
-    return _columns(results, 0, V2_METRICS)
-
-
-# ---- two-stage pseudo-simulation ----------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class FrameSpec:
-    """A frame a two-stage scene needs a plan for.
-
-    Attributes:
-        key: ``orig``, ``prev``, ``s2/<k>`` or ``s2/<k>/prev``.
-        scenario: The scene as the agent sees it at that frame (synthetic for stage 2).
-    """
-
-    key: str
-    scenario: Scenario
-
-
-PROTOCOLS = ("one-stage", "two-stage")
-"""NAVSIM's pseudo-simulation protocols: ``run_pdm_score_one_stage.py`` and ``run_pdm_score.py``."""
-
-
-def one_stage_frames(scenario: Scenario) -> list[FrameSpec]:
-    """The frame at t0 and its EC companion at t0 - 0.5 s."""
-    return [FrameSpec("orig", scenario), FrameSpec("prev", scenario.reanchored(scenario.current_index - 5))]
-
-
-def protocol_frames(scenario: Scenario, protocol: str) -> list[FrameSpec]:
-    """The frames a protocol needs plans for.
-
-    Raises:
-        ValueError: For an unknown protocol.
-    """
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
-    return one_stage_frames(scenario) if protocol == "one-stage" else two_stage_frames(scenario)
-
-
-def two_stage_frames(scenario: Scenario) -> list[FrameSpec]:
-    """Stage 1 at t0 and t0 - 0.5 s, then every stage-2 variant and its previous frame."""
-    frames = one_stage_frames(scenario)
-    for k in range(len(scenario.variants)):
-        frames.append(FrameSpec(f"s2/{k}", scenario.stage2_scenario(k)))
-        frames.append(FrameSpec(f"s2/{k}/prev", scenario.stage2_scenario(k, previous=True)))
-    return frames
+def _score_specs(
+    scenario: Scenario, specs: list[FrameSpec], plans: Mapping[str, object], options: ScoringOptions
+) -> dict[str, FrameScore]:
+    """Every frame's plan scored in one batch; a missing or bad plan raises :class:`PlanError` naming the frame."""
+    missing = [spec.key for spec in specs if spec.key not in plans]
+    if missing:
+        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
+    checked = [validate_plan(plans[spec.key], f"plan[{spec.key}]") for spec in specs]
+    return {spec.key: score for spec, score in zip(specs, score_frames(specs, checked, options), strict=True)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -345,8 +272,7 @@ def score_two_stage(
     stage-2 starts (sigma^2 = 0.1 m^2); "now" variants pair with t0, "prev" ones with t0 - 0.5 s.
     """
     specs = two_stage_frames(scenario)
-    scores = _score_frames(scenario, specs, plans, options)
-    scores = _pair_ec(scores, len(scenario.variants))
+    scores = _pair_ec(_score_specs(scenario, specs, plans, options), len(scenario.variants))
     k = len(scenario.variants)
     if k == 0:
         raise ValueError(f"{scenario.id}: two-stage scoring needs stage-2 variants; the scene has none")
@@ -388,8 +314,7 @@ def score_one_stage(
     scenario: Scenario, plans: Mapping[str, object], options: ScoringOptions = ScoringOptions()
 ) -> OneStageScore:
     """Score a scene from the plans of :func:`one_stage_frames` (``run_pdm_score_one_stage.py``)."""
-    scores = _score_frames(scenario, one_stage_frames(scenario), plans, options)
-    scores = _pair_ec(scores, 0)
+    scores = _pair_ec(_score_specs(scenario, one_stage_frames(scenario), plans, options), 0)
     orig = scores["orig"]
     return OneStageScore(scores, orig.epdms, dict(orig.subscores), orig.pdms)
 
@@ -401,19 +326,6 @@ def score_pseudo(
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
     return (score_one_stage if protocol == "one-stage" else score_two_stage)(scenario, plans, options)
-
-
-def _score_frames(
-    scenario: Scenario, specs: list[FrameSpec], plans: Mapping[str, object], options: ScoringOptions
-) -> dict[str, FrameScore]:
-    """Every frame's plan scored; a missing or bad plan raises :class:`PlanError` naming the frame."""
-    missing = [spec.key for spec in specs if spec.key not in plans]
-    if missing:
-        raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
-    return {
-        spec.key: score_frame(spec.scenario, validate_plan(plans[spec.key], f"plan[{spec.key}]"), options=options)
-        for spec in specs
-    }
 
 
 def _plan_end(frame: FrameScore, logged: np.ndarray) -> np.ndarray:
@@ -490,6 +402,9 @@ def score_stage(
 ) -> StageScore:
     """Score a closed-loop stage on the states the ego actually drove.
 
+    A stage from the scene's logged start (stage 1) takes PDM-Closed from the cached reference of
+    that frame; a stage from where the ego really was (stage 2) plans it there.
+
     Args:
         scenario: The scene.
         start: Log step at which the stage starts.
@@ -498,22 +413,21 @@ def score_stage(
         history: (14, 11) states before the stage for HC, or None.
         plan_states: Each plan of the stage tracked from its issue state (for EC).
         human: Whether to apply the filter against the logged human (stage 1 of an original scene).
+        options: Filter, tracker, cache.
         replan_steps: Ticks between consecutive plans (EC compares plans this far apart).
     """
     executed = np.asarray(executed, dtype=np.float64)
-    reference = reference_plan(scenario, start, executed[0], frames, options)
-    layers = reference.context.layers
-    world = ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_steps), executed[0], history)
-    reference_states = _reference_states(reference, executed[0], options)
-    states = np.concatenate([reference_states[None], executed[None]])
-    results, _ = score_proposals(states, world, ALL_METRICS)
-    raw = _columns(results, 1, V2_METRICS)
-    human_cols = _logged_human_stage(scenario, start, options, reference) if human else None
+    reference, reference_states, human_cols = _stage_reference(scenario, start, executed[0], frames, human, options)
+    layers = map_layers(scenario.roadmap, scenario.route)
+    red = red_lights(scenario, layers, start, frames.num_steps)
+    world = ScoringWorld.single(layers, reference.context.view, frames, red, history)
+    results, _ = score_proposals(np.stack([reference_states, executed]), world, ALL_METRICS)
+    raw = {name: _column(results, name, 1) for name in V2_METRICS}
     outcome = human_filter(raw, human_cols, options.human_filter)
     ec = plan_pair_ec(plan_states, replan_steps)
     columns = outcome.columns | {"ec": ec} if ec is not None else dict(outcome.columns)
-    scored = (outcome.scored | {"ec": ec}) if ec is not None else outcome.scored | {"ec": None}
-    v1 = _columns(results, 1, ("nc", "dac", *V1_METRICS))
+    scored = outcome.scored | {"ec": ec}
+    v1 = {name: _column(results, name, 1) for name in ("nc", "dac", *V1_METRICS)}
     return StageScore(
         subscores=columns,
         raw=raw,
@@ -527,17 +441,18 @@ def score_stage(
     )
 
 
-def _logged_human_stage(
-    scenario: Scenario, start: int, options: ScoringOptions, reference: PdmResult
-) -> dict[str, float] | None:
-    """The logged drive over the stage, scored as driven (no tracking), alone, without history."""
-    if start + 40 >= scenario.num_steps or not scenario.ego.valid[start : start + 41].all():
-        return None
-    states = scenario.ego.states[start : start + 41][None]
-    frames = remove_initial_overlaps(scenario.tracks.window(start, FRAMES_V1), states[0, 0])
-    world = scoring_world(scenario, start, frames=frames, history=None, layers=reference.context.layers)
-    results, _ = score_proposals(states, world, V2_METRICS)
-    return _columns(results, 0, V2_METRICS)
+def _stage_reference(scenario: Scenario, start: int, ego: np.ndarray, frames: Tracks, human: bool, options):
+    """(PDM-Closed's plan, it re-simulated from ``ego``, the logged human's stage columns or None).
+
+    A stage from the logged start takes all three from the cached reference of that frame.
+    """
+    logged = start == scenario.current_index and np.array_equal(ego, scenario.ego.states[start])
+    if logged and human:
+        (cached,) = references_for([FrameSpec(STAGE1, scenario)], options)
+        return cached.pdm, cached.reference_states, cached.human
+    plan = reference_plan(scenario, start, ego, frames, options)
+    states = simulate_reference(plan.reference_poses[None], tracking_start_state(ego), options.lqr_params)[0]
+    return plan, states, (logged_human_stage(scenario, start, plan, options) if human else None)
 
 
 def simulate_from(

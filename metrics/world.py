@@ -1,9 +1,13 @@
 """What a scoring call needs about the world (NAVSIM's "metric cache").
 
-- :class:`MapLayers`: shapely polygons and STRtrees of a map and route, built once per scene;
-- background boxes at every scored frame are :class:`scenarios.logs.Tracks` (a window of the
-  log, or a traffic policy's frames);
-- :class:`ScoringWorld`: both, plus red-light states, the ego's logged start and history.
+- :class:`MapLayers`: the shapely polygons of a scene's map in NAVSIM's layers (built once per
+  map and route);
+- :class:`LayerView`: what of the map each frame's scorer sees (NAVSIM's metric cache: the
+  drivable map within 100 m, the corrected route's lanes, PDM-Closed's centreline), for W
+  frames at once;
+- background boxes at every scored frame are :class:`scenarios.logs.Tracks`;
+- :class:`ScoringWorld`: all of it, plus red-light states and ego history, for W frame-worlds
+  side by side: one scoring call judges every proposal of a batch in its own frame.
 
 NAVSIM holds 2 Hz logs and interpolates agents and lights to 10 Hz; our logs are 10 Hz, so
 frames are the logged steps themselves.
@@ -14,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import weakref
+from collections.abc import Sequence
 
 import numpy as np
 import shapely
@@ -32,118 +37,113 @@ HISTORY_STEPS_HC = 14  # -1.5 .. -0.2 s at 0.1 s (NAVSIM_SCORING.md 3.8)
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class MapLayers:
-    """Map geometry in the layers NAVSIM's scorer queries.
+    """A scene's whole map in the layers NAVSIM's scorer queries; a :class:`LayerView` selects.
 
     Attributes:
+        lane_ids: (L,) lane ids, in map order.
         lanes: (L,) lane and lane-connector polygons.
         lane_is_connector: (L,) bool, lane connectors (inside junctions).
-        lane_on_route: (L,) bool, lanes of the route's roadblocks.
-        drivable: (D,) roadblock, intersection and carpark polygons.
+        drivable: (D,) roadblock, intersection and car-park polygons.
         intersections: (I,) intersection polygons.
-        centerline: The route centreline.
-        signalled: (K,) on-route connector polygons controlled by a light.
+        signalled: (K,) connectors on the scene's route controlled by a light (TLC's candidates).
         signalled_groups: (K,) their light groups.
     """
 
+    lane_ids: tuple[str, ...]
     lanes: np.ndarray
     lane_is_connector: np.ndarray
-    lane_on_route: np.ndarray
     drivable: np.ndarray
     intersections: np.ndarray
-    centerline: shapely.LineString
     signalled: np.ndarray
     signalled_groups: np.ndarray
 
     @functools.cached_property
-    def lane_tree(self) -> shapely.STRtree:
-        """STRtree over :attr:`lanes`."""
-        return shapely.STRtree(self.lanes)
+    def lane_index(self) -> dict[str, int]:
+        """Lane id -> row in :attr:`lanes`."""
+        return {lane_id: i for i, lane_id in enumerate(self.lane_ids)}
 
-    @functools.cached_property
-    def drivable_tree(self) -> shapely.STRtree:
-        """STRtree over :attr:`drivable`."""
-        return shapely.STRtree(self.drivable)
 
-    @functools.cached_property
-    def intersection_tree(self) -> shapely.STRtree:
-        """STRtree over :attr:`intersections`."""
-        return shapely.STRtree(self.intersections)
+@dataclasses.dataclass(frozen=True, eq=False)
+class LayerView:
+    """What of a map each of W frames sees.
+
+    Attributes:
+        lane_active: (W, L) bool, lanes in the frame's drivable map (lane tests use only these).
+        lane_on_route: (W, L) bool, lanes on the frame's route (DDC).
+        drivable_active: (W, D) bool, drivable polygons in the frame's drivable map (DAC).
+        intersection_active: (W, I) bool, intersections in it (DDC, LK, TTC exemptions).
+        centerlines: (W,) the frame's centreline (EP and LK), shapely LineStrings.
+    """
+
+    lane_active: np.ndarray
+    lane_on_route: np.ndarray
+    drivable_active: np.ndarray
+    intersection_active: np.ndarray
+    centerlines: np.ndarray
+
+    @property
+    def num_worlds(self) -> int:
+        """W."""
+        return int(self.lane_active.shape[0])
+
+    @classmethod
+    def stack(cls, views: Sequence[LayerView]) -> LayerView:
+        """Views of the same map side by side."""
+        return cls(*(np.concatenate([getattr(v, f.name) for v in views]) for f in dataclasses.fields(cls)))
+
+    def take(self, rows: np.ndarray) -> LayerView:
+        """The views of worlds ``rows``."""
+        return LayerView(*(getattr(self, f.name)[rows] for f in dataclasses.fields(self)))
 
 
 _LAYER_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def map_layers(roadmap: RoadMap, route: Route) -> MapLayers:
-    """The whole map's layers with the scene's route and route centreline (cached).
-
-    What event detection and rewards read; the scorer uses PDM-Closed's frame layers
-    (:func:`metrics.pdm.planner.frame_context`), which are limited to 100 m around the ego and
-    follow the corrected route and PDM-Closed's centreline, as NAVSIM's metric cache does.
-    """
+    """The map's layers with the route's signalled connectors (cached per map and route)."""
     per_map = _LAYER_CACHE.setdefault(roadmap, {})
-    key = (route.roadblock_ids, route.lane_ids, route.centerline.tobytes())
+    key = (route.roadblock_ids, route.lane_ids)
     if key not in per_map:
-        graph = road_graph(roadmap)
-        blocks = set(route.roadblock_ids)
-        per_map[key] = build_layers(
-            roadmap,
-            route,
-            lane_ids=[lane.id for lane in roadmap.lanes],
-            on_route={lane.id for lane in roadmap.lanes if lane.roadblock_id in blocks},
-            roadblock_polygons=[],
-            intersections=graph.intersections,
-            carparks=[],
-            centerline=shapely.LineString(route.centerline),
-            drivable=[shapely.Polygon(a.polygon) for a in roadmap.areas],
-        )
+        per_map[key] = _build_layers(roadmap, route)
     return per_map[key]
 
 
-def build_layers(
-    roadmap: RoadMap,
-    route: Route,
-    *,
-    lane_ids: list[str],
-    on_route: set[str],
-    roadblock_polygons: list,
-    intersections: list,
-    carparks: list,
-    centerline: shapely.LineString,
-    drivable: list | None = None,
-) -> MapLayers:
-    """Map layers from chosen lanes and areas.
-
-    Args:
-        roadmap: The map.
-        route: The scene's route: its signalled connectors are TLC's red-light candidates.
-        lane_ids: Lanes and lane connectors, in drivable-map order.
-        on_route: Lane ids that count as on route (DDC).
-        roadblock_polygons: Roadblock areas (drivable).
-        intersections: Intersection areas (drivable; DDC and LK exempt them).
-        carparks: Car-park areas (drivable).
-        centerline: The centreline EP and LK measure against.
-        drivable: The drivable polygons, if not roadblocks + intersections + car parks.
-    """
+def _build_layers(roadmap: RoadMap, route: Route) -> MapLayers:
     graph = road_graph(roadmap)
-    lanes = [graph.lanes[i] for i in lane_ids]
-    by_id = roadmap.lane_by_id
+    lanes = roadmap.lanes
     blocks = set(route.roadblock_ids)
     route_lanes = set(route.lane_ids)
     signalled = [
-        lane for lane in roadmap.lanes if lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
+        lane for lane in lanes if lane.is_intersection and lane.light_group >= 0 and lane.roadblock_id in blocks
     ]
     # NAVSIM's red-light polygons are every red on-route connector; keep those on the route's lane path first.
     signalled.sort(key=lambda lane: (lane.id not in route_lanes, graph.lanes[lane.id].index))
-    area = roadblock_polygons + intersections + carparks if drivable is None else drivable
     return MapLayers(
-        lanes=_object_array([lane.polygon for lane in lanes]),
-        lane_is_connector=np.array([by_id[lane.id].is_intersection for lane in lanes], dtype=bool),
-        lane_on_route=np.array([lane.id in on_route for lane in lanes], dtype=bool),
-        drivable=_object_array(area),
-        intersections=_object_array(intersections),
-        centerline=centerline,
+        lane_ids=tuple(lane.id for lane in lanes),
+        lanes=_object_array([graph.lanes[lane.id].polygon for lane in lanes]),
+        lane_is_connector=np.array([lane.is_intersection for lane in lanes], dtype=bool),
+        drivable=_object_array(graph.drivable_polygons),
+        intersections=_object_array(graph.intersections),
         signalled=_object_array([graph.lanes[lane.id].polygon for lane in signalled]),
         signalled_groups=np.array([lane.light_group for lane in signalled], dtype=np.int64),
+    )
+
+
+def route_view(roadmap: RoadMap, route: Route) -> LayerView:
+    """One world seeing the whole map, the lanes of the route's roadblocks on route and the route's centreline.
+
+    What event detection and rewards read; the scorer uses PDM-Closed's frame views
+    (:func:`metrics.pdm.planner.frame_context`).
+    """
+    layers = map_layers(roadmap, route)
+    blocks = set(route.roadblock_ids)
+    on_route = np.array([roadmap.lane(i).roadblock_id in blocks for i in layers.lane_ids], dtype=bool)
+    return LayerView(
+        lane_active=np.ones((1, len(layers.lanes)), dtype=bool),
+        lane_on_route=on_route[None],
+        drivable_active=np.ones((1, len(layers.drivable)), dtype=bool),
+        intersection_active=np.ones((1, len(layers.intersections)), dtype=bool),
+        centerlines=_object_array([shapely.LineString(route.centerline)]),
     )
 
 
@@ -156,8 +156,7 @@ def _object_array(items: list) -> np.ndarray:
 def remove_initial_overlaps(frames: Tracks, ego_state: np.ndarray) -> Tracks:
     """Drop every track whose box overlaps the ego box at frame 0 (NAVSIM's log-replay policy)."""
     ego = ego_polygon(ego_state[None])[0]
-    polys = frames.polygons[:, 0]
-    hit = np.array([p is not None and shapely.intersects(ego, p) for p in polys], dtype=bool)
+    hit = frames.valid[:, 0] & shapely.intersects(ego, shapely.polygons(frames.corners[:, 0]))
     return frames.without(np.flatnonzero(hit)) if hit.any() else frames
 
 
@@ -182,21 +181,104 @@ def constant_velocity_frames(frames: Tracks, num_frames: int) -> Tracks:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ScoringWorld:
-    """Everything the scorer reads for one scoring start.
+    """Everything the scorer reads, for W frame-worlds side by side (W = 1 for one frame).
+
+    Proposal p of a scoring call is judged in world ``world_of[p]``; EP normalises the
+    proposals of a world jointly (NAVSIM scores PDM-Closed and the agent together), and with
+    ``ep_floor``, a normaliser contribution computed earlier (a cached reference).
 
     Attributes:
-        layers: Map layers of the scene.
-        frames: Background boxes, frame 0 at the start.
-        red: (F, K) bool, whether on-route signalled connector k is red at frame f.
-        start_state: (11,) logged ego state at the start (tracking starts from it).
-        history: (14, 11) ego states at -1.5 .. -0.2 s for HC, or None (no history: HC = 1).
+        layers: The scene's map (shared by every world).
+        view: Per-world map selections and centrelines.
+        frames: Background boxes: world w's agents are rows ``[w A, (w + 1) A)`` with
+            ``A = frames.num_agents // W`` (padding rows invalid); frame 0 is the world's start.
+        red: (W, F, K) bool, whether signalled connector k is red at frame f.
+        history: (W, 14, 11) ego states at -1.5 .. -0.2 s for HC (zeros where absent).
+        has_history: (W,) bool; a world without history scores HC = 1.
+        world_of: (P,) int64 world of each proposal, or None: every proposal in world 0.
+        ep_floor: (W,) metres every world's EP normaliser is at least (0: none).
+        ep_floor_v1: (W,) the same for v1's EP (whose normaliser masks with NC and DAC only).
     """
 
     layers: MapLayers
+    view: LayerView
     frames: Tracks
     red: np.ndarray
-    start_state: np.ndarray
-    history: np.ndarray | None
+    history: np.ndarray
+    has_history: np.ndarray
+    world_of: np.ndarray | None = None
+    ep_floor: np.ndarray | None = None
+    ep_floor_v1: np.ndarray | None = None
+
+    @property
+    def num_worlds(self) -> int:
+        """W."""
+        return self.view.num_worlds
+
+    @property
+    def agents_per_world(self) -> int:
+        """A, the rows of ``frames`` each world owns."""
+        return self.frames.num_agents // self.num_worlds
+
+    def worlds(self, num_proposals: int) -> np.ndarray:
+        """(P,) the world of every proposal."""
+        return np.zeros(num_proposals, dtype=np.int64) if self.world_of is None else self.world_of
+
+    def block(self, field: str) -> np.ndarray:
+        """(W, A, F) a per-step field of ``frames`` (x, y, heading, vx, vy, valid) by world."""
+        values = getattr(self.frames, field)
+        return values.reshape(self.num_worlds, self.agents_per_world, values.shape[1])
+
+    @classmethod
+    def single(
+        cls, layers: MapLayers, view: LayerView, frames: Tracks, red: np.ndarray, history: np.ndarray | None
+    ) -> ScoringWorld:
+        """One world (history None: HC = 1)."""
+        past = np.zeros((1, HISTORY_STEPS_HC, 11)) if history is None else np.asarray(history, dtype=np.float64)[None]
+        return cls(layers, view, frames, np.asarray(red, dtype=bool)[None], past, np.array([history is not None]))
+
+    @classmethod
+    def stack(cls, worlds: Sequence[ScoringWorld]) -> ScoringWorld:
+        """One-world worlds of the same map side by side (agents padded to the largest count)."""
+        rows = max(w.frames.num_agents for w in worlds)
+        num_frames = max(w.frames.num_steps for w in worlds)
+        frames = Tracks.concat_agents([_padded(w.frames, rows, num_frames) for w in worlds])
+        red = np.stack([_pad_frames(w.red[0], num_frames) for w in worlds])
+        return cls(
+            layers=worlds[0].layers,
+            view=LayerView.stack([w.view for w in worlds]),
+            frames=frames,
+            red=red,
+            history=np.concatenate([w.history for w in worlds]),
+            has_history=np.concatenate([w.has_history for w in worlds]),
+        )
+
+    def with_proposals(
+        self, world_of: np.ndarray, ep_floor: np.ndarray | None = None, ep_floor_v1: np.ndarray | None = None
+    ) -> ScoringWorld:
+        """The same worlds with proposals assigned to them (and optional EP floors)."""
+        world_of = np.asarray(world_of, dtype=np.int64)
+        return dataclasses.replace(self, world_of=world_of, ep_floor=ep_floor, ep_floor_v1=ep_floor_v1)
+
+
+def _padded(frames: Tracks, rows: int, num_frames: int) -> Tracks:
+    """``frames`` with invalid agents and frames appended up to ``rows`` x ``num_frames``."""
+    extra = rows - frames.num_agents
+    grown = frames.window(0, num_frames) if num_frames != frames.num_steps else frames
+    if extra == 0:
+        return grown
+    pad = {name: np.zeros(extra, dtype=getattr(grown, name).dtype) for name in ("ids", "agent_type")}
+    pad |= {"length": np.ones(extra), "width": np.ones(extra)}
+    pad |= {name: np.zeros((extra, num_frames)) for name in ("x", "y", "heading", "vx", "vy")}
+    pad["valid"] = np.zeros((extra, num_frames), dtype=bool)
+    return Tracks.concat_agents([grown, Tracks(**pad)])
+
+
+def _pad_frames(red: np.ndarray, num_frames: int) -> np.ndarray:
+    """(F, K) red states held after their last frame up to ``num_frames``."""
+    if red.shape[0] >= num_frames:
+        return red[:num_frames]
+    return np.concatenate([red, np.repeat(red[-1:], num_frames - red.shape[0], axis=0)])
 
 
 def red_lights(scenario: Scenario, layers: MapLayers, start: int, num_frames: int) -> np.ndarray:
@@ -230,9 +312,9 @@ def scoring_world(
     frames: Tracks | None = None,
     num_frames: int = FRAMES_V1,
     history: np.ndarray | str | None = "log",
-    layers: MapLayers | None = None,
+    view: LayerView | None = None,
 ) -> ScoringWorld:
-    """The scoring world of ``scenario`` from ``start`` (default: its current index).
+    """The one-world scoring world of ``scenario`` from ``start`` (default: its current index).
 
     Args:
         scenario: The scene.
@@ -241,15 +323,16 @@ def scoring_world(
             overlaps removed.
         num_frames: Frames to prepare (50 serves both v1 and v2).
         history: ``"log"`` for the logged past, None for none, or an explicit (14, 11) array.
-        layers: The frame's map layers (PDM-Closed's context); default the whole map and route.
+        view: The frame's view of the map (PDM-Closed's context); default the whole map and route.
     """
     start = scenario.current_index if start is None else start
-    layers = map_layers(scenario.roadmap, scenario.route) if layers is None else layers
+    layers = map_layers(scenario.roadmap, scenario.route)
+    view = route_view(scenario.roadmap, scenario.route) if view is None else view
     start_state = scenario.ego.states[start]
     if frames is None:
         frames = remove_initial_overlaps(scenario.tracks.window(start, num_frames), start_state)
     past = ego_history(scenario, start) if isinstance(history, str) else history
-    return ScoringWorld(layers, frames, red_lights(scenario, layers, start, frames.num_steps), start_state, past)
+    return ScoringWorld.single(layers, view, frames, red_lights(scenario, layers, start, frames.num_steps), past)
 
 
 def ego_corners(states: np.ndarray) -> np.ndarray:

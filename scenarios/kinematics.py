@@ -289,20 +289,18 @@ def lqr_commands(
     x0 = np.stack([lateral, heading_error, states[:, S.STEERING]], axis=1)  # (P, 3)
 
     # Compose the horizon's affine dynamics. Each A_j is unit upper triangular with entries
-    # (0,1) = v_j dt and (1,2) = v_j dt / L, so the product keeps that form plus a (0,2) term:
-    # tracking the three scalars (a, b, c) is the 3x3 matrix product, done per proposal.
-    g1, g2 = np.zeros_like(v), np.zeros_like(v)
-    a_sum, b_sum, c_sum = np.zeros_like(v), np.zeros_like(v), np.zeros_like(v)
-    input1, input2, input3 = np.zeros_like(v), np.zeros_like(v), np.zeros_like(v)
-    for j in range(n):
-        vj = v + j * dt * accel
-        aj, bj = vj * dt, vj * dt / bicycle.wheel_base
-        gamma = -vj * window[:, j] * dt
-        c_sum = c_sum + aj * b_sum
-        a_sum, b_sum = a_sum + aj, b_sum + bj
-        input1, input2 = input1 + aj * input2, input2 + bj * input3
-        input3 = input3 + dt
-        g1, g2 = g1 + aj * g2, g2 + gamma
+    # (0,1) = a_j = v_j dt and (1,2) = b_j = v_j dt / L, so the product keeps that form plus a
+    # (0,2) term; the composed matrix, input and offset are sums over the horizon of products
+    # with "everything before step j" (exclusive cumulative sums), vectorised over j.
+    j = np.arange(n)
+    vj = v[:, None] + j * dt * accel[:, None]  # (P, n)
+    aj, bj, gamma = vj * dt, vj * dt / bicycle.wheel_base, -vj * window * dt
+    b_before = _exclusive_cumsum(bj)
+    g_before = _exclusive_cumsum(gamma)
+    input2_before = _exclusive_cumsum(bj * (j * dt))
+    a_sum, b_sum, c_sum = aj.sum(axis=1), bj.sum(axis=1), (aj * b_before).sum(axis=1)
+    input1, input2, input3 = (aj * input2_before).sum(axis=1), (bj * (j * dt)).sum(axis=1), np.full_like(v, n * dt)
+    g1, g2 = (aj * g_before).sum(axis=1), gamma.sum(axis=1)
     error = np.stack(
         [
             x0[:, 0] + a_sum * x0[:, 1] + c_sum * x0[:, 2] + g1,
@@ -322,6 +320,13 @@ def lqr_commands(
     accel = np.where(stopping, -params.stopping_gain * (v - v_ref), accel)
     steering_rate = np.where(stopping, 0.0, steering_rate)
     return accel, steering_rate
+
+
+def _exclusive_cumsum(values: np.ndarray) -> np.ndarray:
+    """(P, n) sums of the entries before each one along the last axis (0 for the first)."""
+    out = np.zeros_like(values)
+    np.cumsum(values[:, :-1], axis=1, out=out[:, 1:])
+    return out
 
 
 def simulate_reference(

@@ -12,7 +12,6 @@ import functools
 from collections.abc import Sequence
 
 import numpy as np
-import shapely
 
 from scenarios.geometry import box_corners
 from scenarios.types import STATE_DIM, AgentType, LightState
@@ -99,15 +98,15 @@ class Tracks:
             }
         )
 
+    @classmethod
+    def concat_agents(cls, parts: Sequence[Tracks]) -> Tracks:
+        """Agents of tracks with the same steps stacked (rows of the first part first)."""
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)})
+
     @functools.cached_property
     def corners(self) -> np.ndarray:
         """(A, T, 4, 2) box corners (FL, RL, RR, FR)."""
         return box_corners(self.x, self.y, self.heading, self.length[:, None], self.width[:, None])
-
-    @functools.cached_property
-    def polygons(self) -> np.ndarray:
-        """(A, T) shapely boxes (None where invalid)."""
-        return np.where(self.valid, shapely.polygons(self.corners), None)
 
     @functools.cached_property
     def first_seen(self) -> np.ndarray:

@@ -24,3 +24,9 @@ def generated_scenes():
             except SceneRejected:
                 continue
     return scenes
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_reference_cache(tmp_path_factory):
+    """Each test process keeps its reference cache in a temporary directory, never the user's."""
+    os.environ["METIS_EVAL_CACHE"] = str(tmp_path_factory.mktemp("reference-cache"))

@@ -34,6 +34,7 @@ from metrics.world import (
     ego_history,
     map_layers,
     red_lights,
+    route_view,
 )
 from scenarios.commands import command_at
 from scenarios.geometry import to_local
@@ -246,10 +247,10 @@ def detect_events(state: SimState, since: int) -> dict[str, Any]:
     executed = state.executed[None]
     frames = agent_frames(state)
     layers = map_layers(state.scenario.roadmap, state.scenario.route)
-    world = ScoringWorld(
-        layers, frames, red_lights(state.scenario, layers, state.start, frames.num_steps), state.ego[0], None
-    )
-    inputs = MetricInput(executed, world, compute_ego_area(executed, layers), {})
+    view = route_view(state.scenario.roadmap, state.scenario.route)
+    red = red_lights(state.scenario, layers, state.start, frames.num_steps)
+    world = ScoringWorld.single(layers, view, frames, red, None)
+    inputs = MetricInput(executed, world, compute_ego_area(executed, world), {})
     first = since - state.start + 1
     nc = no_at_fault_collision(inputs)
     dac = drivable_area_compliance(inputs)
@@ -279,14 +280,15 @@ def plan_reward(before: SimState, after: SimState, poses: np.ndarray) -> tuple[f
     if kind == "progress":
         import shapely
 
-        line = map_layers(before.scenario.roadmap, before.scenario.route).centerline
+        line = route_view(before.scenario.roadmap, before.scenario.route).centerlines[0]
         start, end = shapely.points([before.ego_state[:2], after.ego_state[:2]])
         return float(line.project(end) - line.project(start)), {}
     frame = score_frame(
         _anchored(before),
         poses,
         start=before.step,
-        options=ScoringOptions(human_filter="off", traffic=_cv_policy(before), lqr=before.config.lqr),
+        # A one-shot diagnostic from wherever the ego happens to be: nothing worth caching.
+        options=ScoringOptions(human_filter="off", traffic=_cv_policy(before), lqr=before.config.lqr, cache=False),
     )
     return frame.epdms, frame.subscores
 

@@ -112,6 +112,9 @@ class RoadGraph:
         ]
         self.intersections = [shapely.Polygon(a.polygon) for a in roadmap.areas if a.layer is AreaLayer.INTERSECTION]
         self.carparks = [shapely.Polygon(a.polygon) for a in roadmap.areas if a.layer is AreaLayer.CARPARK]
+        roadblocks = [rb.polygon for rb in self.roadblocks.values() if not rb.is_connector]
+        # NAVSIM's drivable polygons (DAC): roadblocks, intersections and car parks; not connectors.
+        self.drivable_polygons = roadblocks + self.unclaimed_areas + self.intersections + self.carparks
 
     def _roadblocks(self, roadmap: RoadMap) -> dict[str, Roadblock]:
         members: dict[str, list[str]] = collections.defaultdict(list)

@@ -25,7 +25,7 @@ from metrics.pdm.graph import (
 )
 from metrics.pdm.path import PdmPath, join_baselines
 from metrics.scorer import V2_METRICS, score_proposals
-from metrics.world import FRAMES_V2, MapLayers, ScoringWorld, build_layers, ego_polygon
+from metrics.world import FRAMES_V2, LayerView, ScoringWorld, ego_polygon, map_layers
 from scenarios.kinematics import DEFAULT_LQR, LqrParameters, simulate_reference, tracking_start_state
 from scenarios.logs import Tracks
 from scenarios.roadmap import RoadMap
@@ -58,16 +58,15 @@ class PdmContext:
         route_lanes: Their lane ids, in route order (the "on-route" lanes).
         starting_lane: The lane the centreline starts from.
         centerline: The centreline (EP and LK measure against it).
-        layers: The scorer's map layers: the drivable map within 100 m, the corrected route's
-            lanes on route, the centreline, and the signalled connectors of the scene's own
-            (uncorrected) route for TLC.
+        view: The scorer's view of the map (one world): the drivable map within the 100 m square
+            around the ego's box centre, the corrected route's lanes on route, the centreline.
     """
 
     route: tuple[str, ...]
     route_lanes: tuple[str, ...]
     starting_lane: str
     centerline: PdmPath
-    layers: MapLayers
+    view: LayerView
 
 
 def _box_center(pose: np.ndarray) -> np.ndarray:
@@ -94,19 +93,16 @@ def frame_context(roadmap: RoadMap, route: Route, ego_state: np.ndarray) -> PdmC
     start = starting_lane(graph, pose, center, footprint, route_lanes, nearby_lanes)
     lanes = centerline_lanes(graph, start, corrected, route_lanes)
     centerline = join_baselines([graph.lanes[i].baseline for i in lanes])
+    layers = map_layers(roadmap, route)
     square = shapely.box(center[0] - MAP_RADIUS, center[1] - MAP_RADIUS, center[0] + MAP_RADIUS, center[1] + MAP_RADIUS)
-    layers = build_layers(
-        roadmap,
-        route,
-        lane_ids=nearby_lanes,
-        on_route=set(route_lanes),
-        roadblock_polygons=[graph.roadblocks[rb].polygon for rb in blocks]
-        + [p for p in graph.unclaimed_areas if p.intersects(square)],
-        intersections=[p for p in graph.intersections if p.intersects(square)],
-        carparks=[p for p in graph.carparks if p.intersects(square)],
-        centerline=centerline.linestring,
+    view = LayerView(
+        lane_active=np.isin(layers.lane_ids, nearby_lanes)[None],
+        lane_on_route=np.isin(layers.lane_ids, route_lanes)[None],
+        drivable_active=shapely.intersects(layers.drivable, square)[None],
+        intersection_active=shapely.intersects(layers.intersections, square)[None].astype(bool),
+        centerlines=np.array([centerline.linestring], dtype=object),
     )
-    return PdmContext(tuple(corrected), tuple(route_lanes), start.id, centerline, layers)
+    return PdmContext(tuple(corrected), tuple(route_lanes), start.id, centerline, view)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -186,7 +182,7 @@ def pdm_closed(
     proposals = np.concatenate([u.poses[:, : PROPOSAL_STEPS + 1] for u in unrolled])
     start = tracking_start_state(ego_state)
     states = simulate_reference(proposals, start, lqr)
-    scores = _internal_scores(states, ctx, fc, frames)
+    scores = _internal_scores(states, roadmap, route, ctx, fc, frames)
     best = int(np.argmax(scores))
     chosen = unrolled[best // len(targets)]
     chosen.extend(best % len(targets))
@@ -203,16 +199,16 @@ def pdm_closed(
     )
 
 
-def _internal_scores(states: np.ndarray, ctx: PdmContext, fc: Forecast, frames: Tracks) -> np.ndarray:
+def _internal_scores(
+    states: np.ndarray, roadmap: RoadMap, route: Route, ctx: PdmContext, fc: Forecast, frames: Tracks
+) -> np.ndarray:
     """(15,) NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC) / 14, HC = 1 (no history), vs the forecast."""
     red = np.array(fc.red_polygons, dtype=object)
-    layers = dataclasses.replace(ctx.layers, signalled=red, signalled_groups=np.full(len(red), -1, dtype=np.int64))
-    world = ScoringWorld(
-        layers=layers,
-        frames=forecast_frames(fc, frames, FRAMES_V2),
-        red=np.ones((FRAMES_V2, len(red)), dtype=bool),
-        start_state=states[0, 0],
-        history=None,
+    layers = dataclasses.replace(
+        map_layers(roadmap, route), signalled=red, signalled_groups=np.full(len(red), -1, dtype=np.int64)
+    )
+    world = ScoringWorld.single(
+        layers, ctx.view, forecast_frames(fc, frames, FRAMES_V2), np.ones((FRAMES_V2, len(red)), dtype=bool), None
     )
     results, _ = score_proposals(states, world, V2_METRICS)
     return epdms({name: results[name].value for name in V2_METRICS} | {"ec": None})

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import shapely
 
 from metrics.ego_area import compute_ego_area
 from metrics.registry import MetricInput
-from metrics.world import MapLayers, ScoringWorld, map_layers
+from metrics.world import LayerView, MapLayers, ScoringWorld, map_layers, route_view
 from scenarios.logs import Tracks
 from scenarios.scenario import Route
 from scenarios.testing import world_w_map
@@ -26,25 +28,28 @@ def ego_states(v: float = 10.0, x0: float = 0.0, y0=0.0, steps: int = T) -> np.n
     return states
 
 
-def layers_w(*, with_light: bool = False, intersection: tuple[float, float] | None = None) -> MapLayers:
+def layers_w(
+    *, with_light: bool = False, intersection: tuple[float, float] | None = None
+) -> tuple[MapLayers, LayerView]:
+    """World W's layers and one view of it (optionally with an intersection area over x0 .. x1)."""
     roadmap = world_w_map(with_light=with_light)
     lane_ids = ("a>b>0", "b>c>0", "c>d>0") if with_light else ("a>b>0",)
     route = Route(tuple(i.rsplit(">", 1)[0] for i in lane_ids), lane_ids, np.array([[-50.0, 0.0], [150.0, 0.0]]))
-    layers = map_layers(roadmap, route)
+    layers, view = map_layers(roadmap, route), route_view(roadmap, route)
     if intersection is not None:
         x0, x1 = intersection
         box = shapely.box(x0, -1.75, x1, 5.25)
-        layers = MapLayers(
-            layers.lanes,
-            layers.lane_is_connector,
-            layers.lane_on_route,
-            np.array(list(layers.drivable) + [box], dtype=object),
-            np.array([box], dtype=object),
-            layers.centerline,
-            layers.signalled,
-            layers.signalled_groups,
+        layers = dataclasses.replace(
+            layers,
+            drivable=np.array([*layers.drivable, box], dtype=object),
+            intersections=np.array([box], dtype=object),
         )
-    return layers
+        view = dataclasses.replace(
+            view,
+            drivable_active=np.ones((1, len(layers.drivable)), dtype=bool),
+            intersection_active=np.ones((1, 1), dtype=bool),
+        )
+    return layers, view
 
 
 def frames_of(boxes: list[dict], num_frames: int = 50) -> Tracks:
@@ -66,13 +71,14 @@ def frames_of(boxes: list[dict], num_frames: int = 50) -> Tracks:
 
 
 def world(
-    layers: MapLayers, boxes: list[dict] | None = None, red: np.ndarray | None = None, history=None
+    layers: tuple[MapLayers, LayerView], boxes: list[dict] | None = None, red: np.ndarray | None = None, history=None
 ) -> ScoringWorld:
     frames = frames_of(boxes or [])
+    map_, view = layers
     if red is None:
-        red = np.zeros((frames.num_steps, len(layers.signalled)), dtype=bool)
-    return ScoringWorld(layers, frames, red, np.zeros(11), history)
+        red = np.zeros((frames.num_steps, len(map_.signalled)), dtype=bool)
+    return ScoringWorld.single(map_, view, frames, red, history)
 
 
 def inputs(states: np.ndarray, w: ScoringWorld, results=None) -> MetricInput:
-    return MetricInput(states, w, compute_ego_area(states, w.layers), results or {})
+    return MetricInput(states, w, compute_ego_area(states, w), results or {})

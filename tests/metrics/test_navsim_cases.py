@@ -170,7 +170,7 @@ def test_t7_drivable_area():
 
 def test_t7_traffic_light():
     layers = layers_w(with_light=True)
-    red = np.ones((50, len(layers.signalled)), dtype=bool)
+    red = np.ones((50, len(layers[0].signalled)), dtype=bool)
     fast = traffic_light_compliance(inputs(ego_states(10.0), world(layers, red=red)))
     assert fast.value[0] == 0.0 and fast.first_step[0] == 26  # front reaches x = 30 at t = 2.595 s
     assert traffic_light_compliance(inputs(ego_states(5.0), world(layers, red=red))).value[0] == 1.0
