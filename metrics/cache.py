@@ -103,6 +103,20 @@ def references_for(specs: Sequence[FrameSpec], options: ScoringOptions) -> list[
     return found  # type: ignore[return-value]
 
 
+def warm(scenario, protocol: str, options: ScoringOptions) -> int:
+    """Build (or check) every reference a scene's runs need: its protocol's frames and closed-loop stage 1.
+
+    Returns:
+        The number of entries now valid on disk for the scene.
+    """
+    from metrics.protocols import protocol_frames
+    from metrics.reference import STAGE1
+
+    specs = [*protocol_frames(scenario, protocol), FrameSpec(STAGE1, scenario, scenario)]
+    references_for(specs, options)
+    return sum(entry_path(entry_key(spec, options)).exists() for spec in specs)
+
+
 def _memory_key(key: dict) -> str:
     return json.dumps(key, sort_keys=True)
 

@@ -54,6 +54,65 @@ def generate(
     )
 
 
+def _warm_chunk(suite: str, root: str | None, scene_ids: list[str], protocol: str, traffic: str, lqr: str) -> int:
+    """Warm the reference cache for some scenes of a suite (runs in a worker process)."""
+    from metrics.cache import warm
+    from metrics.options import ScoringOptions
+
+    loaded = suites.load_suite(suite, root)
+    options = ScoringOptions.for_traffic(traffic, lqr=lqr)
+    return sum(warm(loaded.load(scene_id), protocol, options) for scene_id in scene_ids)
+
+
+@app.command()
+def cache(
+    suite: Annotated[str, typer.Option(help="Suite to build references for.")],
+    root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
+    protocol: Annotated[str | None, typer.Option(help="one-stage or two-stage (default: the suite's).")] = None,
+    traffic: Annotated[str | None, typer.Option(help="log, navsim-idm or reactive (default: the suite's).")] = None,
+    lqr: Annotated[str, typer.Option(help="Tracker velocity fit: navsim or corrected.")] = "navsim",
+) -> None:
+    """Build the reference cache (NAVSIM's metric cache) of a suite ahead of scoring, with a progress bar.
+
+    Every scene gets the references of its protocol's frames and of a closed-loop stage 1, under
+    $METIS_EVAL_CACHE (else $METIS_EVAL_DATA/cache, else the user cache directory). Entries that
+    are already valid are kept; damaged or stale ones are rebuilt.
+    """
+    import concurrent.futures
+    import multiprocessing
+
+    from metrics.cache import cache_root
+
+    from metrics.protocols import PROTOCOLS
+    from metrics.traffic import TRAFFIC_MODES
+
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise typer.BadParameter(f"expected one of {PROTOCOLS}, got {protocol!r}", param_hint="--protocol")
+    if traffic is not None and traffic not in TRAFFIC_MODES:
+        raise typer.BadParameter(f"expected one of {TRAFFIC_MODES}, got {traffic!r}", param_hint="--traffic")
+    default_protocol, default_traffic = suites.suite_defaults(suite)
+    try:
+        loaded = suites.load_suite(suite, root)
+    except (FileNotFoundError, KeyError, ValueError) as err:
+        console.print(f"[red]error:[/] {err.args[0] if isinstance(err, KeyError) else err}")
+        raise typer.Exit(2) from None
+    args = (suite, str(root) if root else None, protocol or default_protocol, traffic or default_traffic, lqr)
+    ids = loaded.scene_ids
+    chunks = [ids[i : i + 8] for i in range(0, len(ids), 8)]
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    entries = 0
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task(f"references for {suite}", total=len(ids))
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(_warm_chunk, args[0], args[1], chunk, *args[2:]): len(chunk) for chunk in chunks}
+            for done in concurrent.futures.as_completed(futures):
+                entries += done.result()
+                bar.advance(task, futures[done])
+    console.print(f"[green]{entries} references ready[/] for {len(ids)} scenes in {cache_root()}")
+
+
 @app.command("list")
 def list_(
     suite: Annotated[str | None, typer.Option(help="List one suite's scenes (default: list the suites).")] = None,
