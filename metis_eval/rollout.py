@@ -440,52 +440,84 @@ def _closed_loop_batch(
         active = [s for s in live if s.error is None and len(s.stage_scores) < 2]
         if not active:
             break
-        observations = []
-        for s in active:
-            observations.append(core.observe(s.state, s.sensors, privileged=privileged))
+        observations = [core.observe(s.state, s.sensors, privileged=privileged) for s in active]
         plans = _act(agent, observations, options.step_timeout)
-        for s, obs, plan in zip(active, observations, plans, strict=True):
-            _advance(s, obs, plan, agent, options, config, subscribers)
+        ready = [
+            (s, obs, plan)
+            for s, obs, plan in zip(active, observations, plans, strict=True)
+            if _accept(s, plan, options)
+        ]
+        _step_all(ready, options, subscribers)
+        _end_stages([s for s, _, _ in ready if s.error is None and s.state.done], options, config)
     return [_finish(s, options, subscribers) for s in live]
 
 
-def _advance(s: _Live, obs: Observation, plan, agent, options: RolloutOptions, config: EnvConfig, subscribers) -> None:
+def _fail(s: _Live, options: RolloutOptions, outcome: str, error: str) -> None:
+    s.error = failed(s.scenario, s.scenario.id, options, outcome, error, time.perf_counter() - s.started)
+
+
+def _accept(s: _Live, plan, options: RolloutOptions) -> bool:
+    """Whether a scene's plan can be executed; if not, the scene ends with the agent's typed outcome."""
     try:
-        poses = _valid_poses(plan, f"{s.scenario.id}@{s.state.step}")
-        info = dict(getattr(plan, "info", {}) or {})
-        state, step_info = core.step(s.state, poses, info)
+        _valid_poses(plan, f"{s.scenario.id}@{s.state.step}")
     except PlanTimeout as err:
-        s.error = failed(s.scenario, s.scenario.id, options, "timeout", str(err), time.perf_counter() - s.started)
-        return
+        _fail(s, options, "timeout", str(err))
+        return False
     except AgentError as err:
-        s.error = failed(s.scenario, s.scenario.id, options, "agent_error", str(err), time.perf_counter() - s.started)
-        return
-    except Exception as err:
-        s.error = failed(
-            s.scenario, s.scenario.id, options, "sim_error", _describe(err), time.perf_counter() - s.started
-        )
-        return
-    event = StepEvent(s.scenario.id, state.stage, str(state.step - state.start), obs, plan, state, step_info)
-    for sub in subscribers:
-        sub.on_step(event)
-    s.state = state
-    if state.done:
-        _end_stage(s, options, config)
+        _fail(s, options, "agent_error", str(err))
+        return False
+    return True
 
 
-def _end_stage(s: _Live, options: RolloutOptions, config: EnvConfig) -> None:
+def _step_all(ready: list, options: RolloutOptions, subscribers) -> None:
+    """Execute the accepted plans of a lockstep round side by side; a failing scene fails alone."""
+    if not ready:
+        return
+    states = [s.state for s, _, _ in ready]
+    poses = [np.asarray(plan.poses, dtype=np.float64) for _, _, plan in ready]
+    infos = [dict(getattr(plan, "info", {}) or {}) for _, _, plan in ready]
     try:
-        s.stage_scores.append(
-            core.score(s.state, options.scoring)
-            if s.state.step >= s.state.start + STAGE_STEPS
-            else score_terminated(s.state, options)
-        )
-        if len(s.stage_scores) == 1:
-            s.state = _stage_two(s.state, config)
+        stepped = core.step_batch(states, poses, infos)
+    except Exception:  # find which scene: step each alone, so only that one is a sim_error
+        stepped = [_step_alone(s, p, i, options) for (s, _, _), p, i in zip(ready, poses, infos, strict=True)]
+    for (s, obs, plan), outcome in zip(ready, stepped, strict=True):
+        if outcome is None:
+            continue
+        state, step_info = outcome
+        event = StepEvent(s.scenario.id, state.stage, str(state.step - state.start), obs, plan, state, step_info)
+        for sub in subscribers:
+            sub.on_step(event)
+        s.state = state
+
+
+def _step_alone(s: _Live, poses, info, options: RolloutOptions):
+    try:
+        return core.step(s.state, poses, info)
     except Exception as err:
-        s.error = failed(
-            s.scenario, s.scenario.id, options, "sim_error", _describe(err), time.perf_counter() - s.started
-        )
+        _fail(s, options, "sim_error", _describe(err))
+        return None
+
+
+def _end_stages(ended: list[_Live], options: RolloutOptions, config: EnvConfig) -> None:
+    """Score the stages that ended this round (full ones in one call), then start stage 2 where due."""
+    full = [s for s in ended if s.state.step >= s.state.start + STAGE_STEPS]
+    try:
+        scores = dict(zip(map(id, full), core.score_batch([s.state for s in full], options.scoring), strict=True))
+    except Exception:  # find which scene: score each alone
+        scores = {}
+    for s in ended:
+        try:
+            if id(s) in scores:
+                score = scores[id(s)]
+            elif s in full:
+                score = core.score(s.state, options.scoring)
+            else:
+                score = score_terminated(s.state, options)
+            s.stage_scores.append(score)
+            if len(s.stage_scores) == 1:
+                s.state = _stage_two(s.state, config)
+        except Exception as err:
+            _fail(s, options, "sim_error", _describe(err))
 
 
 def score_terminated(state: core.SimState, options: RolloutOptions | ScoringOptions) -> StageScore:

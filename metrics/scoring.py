@@ -56,6 +56,7 @@ from scenarios.scenario import Scenario
 
 __all__ = [
     "PROTOCOLS",
+    "DrivenStage",
     "FrameScore",
     "FrameSpec",
     "OneStageScore",
@@ -72,6 +73,7 @@ __all__ = [
     "score_one_stage",
     "score_pseudo",
     "score_stage",
+    "score_stages",
     "score_two_stage",
     "simulate_from",
     "two_stage_frames",
@@ -388,6 +390,73 @@ def plan_pair_ec(plan_states: list[np.ndarray], replan_steps: int = EC_OVERLAP_S
     return float(np.mean(values))
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class DrivenStage:
+    """A closed-loop stage as driven, ready to score.
+
+    Attributes:
+        scenario: The scene.
+        start: Log step at which the stage starts.
+        executed: (41, 11) the driven states, index 0 at the stage start.
+        frames: The agents as they were during the stage (replayed or reactive).
+        history: (14, 11) states before the stage for HC, or None.
+        plan_states: Each plan of the stage tracked for 4 s from its issue state (for EC).
+        human: Whether to apply the filter against the logged human (stage 1 of an original scene).
+        replan_steps: Ticks between consecutive plans (EC compares plans this far apart).
+    """
+
+    scenario: Scenario
+    start: int
+    executed: np.ndarray
+    frames: Tracks
+    history: np.ndarray | None
+    plan_states: list[np.ndarray]
+    human: bool
+    replan_steps: int = EC_OVERLAP_SHIFT
+
+
+def score_stages(stages: Sequence[DrivenStage], options: ScoringOptions = ScoringOptions()) -> list[StageScore]:
+    """Score closed-loop stages (of any scenes) on the states the ego actually drove, in one call.
+
+    A stage from the scene's logged start (stage 1) takes PDM-Closed from the cached reference of
+    that frame; a stage from where the ego really was (stage 2) plans it there. Each stage's
+    reference and drive are scored side by side in the stage's world.
+    """
+    references = [_stage_reference(stage, options) for stage in stages]
+    worlds = []
+    for stage, (plan, _, _) in zip(stages, references, strict=True):
+        layers = map_layers(stage.scenario.roadmap, stage.scenario.route)
+        red = red_lights(stage.scenario, layers, stage.start, stage.frames.num_steps)
+        worlds.append(ScoringWorld.single(layers, plan.context.view, stage.frames, red, stage.history))
+    n = len(stages)
+    world = ScoringWorld.stack(worlds).with_proposals(np.tile(np.arange(n), 2))
+    states = np.concatenate([np.array([r[1] for r in references]), np.array([s.executed for s in stages])])
+    results, _ = score_proposals(states, world, ALL_METRICS)
+    return [
+        _stage_score(stage, ref_states, human_cols, results, n + i, options)
+        for i, (stage, (_, ref_states, human_cols)) in enumerate(zip(stages, references, strict=True))
+    ]
+
+
+def _stage_score(stage: DrivenStage, ref_states, human_cols, results, row: int, options) -> StageScore:
+    raw = {name: _column(results, name, row) for name in V2_METRICS}
+    outcome = human_filter(raw, human_cols, options.human_filter)
+    ec = plan_pair_ec(stage.plan_states, stage.replan_steps)
+    columns = outcome.columns | {"ec": ec} if ec is not None else dict(outcome.columns)
+    v1 = {name: _column(results, name, row) for name in ("nc", "dac", *V1_METRICS)}
+    return StageScore(
+        subscores=columns,
+        raw=raw,
+        human=human_cols,
+        filtered=outcome.changed,
+        epdms=float(epdms(outcome.scored | {"ec": ec})),
+        pdms=float(pdms(v1)),
+        v1=v1,
+        reference_states=ref_states,
+        first_steps={name: int(results[name].first_step[row]) for name in ALL_METRICS},
+    )
+
+
 def score_stage(
     scenario: Scenario,
     start: int,
@@ -400,59 +469,25 @@ def score_stage(
     options: ScoringOptions = ScoringOptions(),
     replan_steps: int = EC_OVERLAP_SHIFT,
 ) -> StageScore:
-    """Score a closed-loop stage on the states the ego actually drove.
-
-    A stage from the scene's logged start (stage 1) takes PDM-Closed from the cached reference of
-    that frame; a stage from where the ego really was (stage 2) plans it there.
-
-    Args:
-        scenario: The scene.
-        start: Log step at which the stage starts.
-        executed: (41, 11) the driven states, index 0 at the stage start.
-        frames: The agents as they were during the stage (replayed or reactive).
-        history: (14, 11) states before the stage for HC, or None.
-        plan_states: Each plan of the stage tracked from its issue state (for EC).
-        human: Whether to apply the filter against the logged human (stage 1 of an original scene).
-        options: Filter, tracker, cache.
-        replan_steps: Ticks between consecutive plans (EC compares plans this far apart).
-    """
+    """Score one closed-loop stage (see :class:`DrivenStage` and :func:`score_stages`)."""
     executed = np.asarray(executed, dtype=np.float64)
-    reference, reference_states, human_cols = _stage_reference(scenario, start, executed[0], frames, human, options)
-    layers = map_layers(scenario.roadmap, scenario.route)
-    red = red_lights(scenario, layers, start, frames.num_steps)
-    world = ScoringWorld.single(layers, reference.context.view, frames, red, history)
-    results, _ = score_proposals(np.stack([reference_states, executed]), world, ALL_METRICS)
-    raw = {name: _column(results, name, 1) for name in V2_METRICS}
-    outcome = human_filter(raw, human_cols, options.human_filter)
-    ec = plan_pair_ec(plan_states, replan_steps)
-    columns = outcome.columns | {"ec": ec} if ec is not None else dict(outcome.columns)
-    scored = outcome.scored | {"ec": ec}
-    v1 = {name: _column(results, name, 1) for name in ("nc", "dac", *V1_METRICS)}
-    return StageScore(
-        subscores=columns,
-        raw=raw,
-        human=human_cols,
-        filtered=outcome.changed,
-        epdms=float(epdms(scored)),
-        pdms=float(pdms(v1)),
-        v1=v1,
-        reference_states=reference_states,
-        first_steps={name: int(results[name].first_step[1]) for name in ALL_METRICS},
-    )
+    stage = DrivenStage(scenario, start, executed, frames, history, plan_states, human, replan_steps)
+    return score_stages([stage], options)[0]
 
 
-def _stage_reference(scenario: Scenario, start: int, ego: np.ndarray, frames: Tracks, human: bool, options):
-    """(PDM-Closed's plan, it re-simulated from ``ego``, the logged human's stage columns or None).
+def _stage_reference(stage: DrivenStage, options: ScoringOptions):
+    """(PDM-Closed's plan, it re-simulated from the stage start, the logged human's stage columns or None).
 
     A stage from the logged start takes all three from the cached reference of that frame.
     """
+    scenario, start, ego = stage.scenario, stage.start, stage.executed[0]
     logged = start == scenario.current_index and np.array_equal(ego, scenario.ego.states[start])
-    if logged and human:
+    if logged and stage.human:
         (cached,) = references_for([FrameSpec(STAGE1, scenario)], options)
         return cached.pdm, cached.reference_states, cached.human
-    plan = reference_plan(scenario, start, ego, frames, options)
+    plan = reference_plan(scenario, start, ego, stage.frames, options)
     states = simulate_reference(plan.reference_poses[None], tracking_start_state(ego), options.lqr_params)[0]
-    return plan, states, (logged_human_stage(scenario, start, plan, options) if human else None)
+    return plan, states, (logged_human_stage(scenario, start, plan, options) if stage.human else None)
 
 
 def simulate_from(

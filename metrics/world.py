@@ -239,16 +239,24 @@ class ScoringWorld:
 
     @classmethod
     def stack(cls, worlds: Sequence[ScoringWorld]) -> ScoringWorld:
-        """One-world worlds of the same map side by side (agents padded to the largest count)."""
+        """One-world worlds side by side (agents padded to the largest count).
+
+        Worlds of different maps (the scenes of a batch) get one concatenated map; each world's
+        view and red lights select only its own map's part of it.
+        """
         rows = max(w.frames.num_agents for w in worlds)
         num_frames = max(w.frames.num_steps for w in worlds)
         frames = Tracks.concat_agents([_padded(w.frames, rows, num_frames) for w in worlds])
-        red = np.stack([_pad_frames(w.red[0], num_frames) for w in worlds])
+        red = [_pad_frames(w.red[0], num_frames) for w in worlds]
+        views = [w.view for w in worlds]
+        layers = worlds[0].layers
+        if any(w.layers is not layers for w in worlds):
+            layers, views, red = _joined_maps(worlds, red)
         return cls(
-            layers=worlds[0].layers,
-            view=LayerView.stack([w.view for w in worlds]),
+            layers=layers,
+            view=LayerView.stack(views),
             frames=frames,
-            red=red,
+            red=np.stack(red),
             history=np.concatenate([w.history for w in worlds]),
             has_history=np.concatenate([w.has_history for w in worlds]),
         )
@@ -272,6 +280,47 @@ def _padded(frames: Tracks, rows: int, num_frames: int) -> Tracks:
     pad |= {name: np.zeros((extra, num_frames)) for name in ("x", "y", "heading", "vx", "vy")}
     pad["valid"] = np.zeros((extra, num_frames), dtype=bool)
     return Tracks.concat_agents([grown, Tracks(**pad)])
+
+
+_LAYER_FIELDS = ("lanes", "drivable", "intersections", "signalled")
+_VIEW_OF = {
+    "lanes": ("lane_active", "lane_on_route"),
+    "drivable": ("drivable_active",),
+    "intersections": ("intersection_active",),
+}
+
+
+def _joined_maps(worlds: Sequence[ScoringWorld], red: list[np.ndarray]) -> tuple[MapLayers, list[LayerView], list]:
+    """The distinct maps of ``worlds`` concatenated, with every view and red array widened to them."""
+    maps: list[MapLayers] = []
+    for w in worlds:
+        if not any(w.layers is m for m in maps):
+            maps.append(w.layers)
+    sizes = {field: [len(getattr(m, field)) for m in maps] for field in _LAYER_FIELDS}
+    offsets = {field: np.concatenate([[0], np.cumsum(n)]) for field, n in sizes.items()}
+    joined = MapLayers(
+        lane_ids=tuple(i for m in maps for i in m.lane_ids),
+        lanes=np.concatenate([m.lanes for m in maps]),
+        lane_is_connector=np.concatenate([m.lane_is_connector for m in maps]),
+        drivable=np.concatenate([m.drivable for m in maps]),
+        intersections=np.concatenate([m.intersections for m in maps]),
+        signalled=np.concatenate([m.signalled for m in maps]),
+        signalled_groups=np.concatenate([m.signalled_groups for m in maps]),
+    )
+    views, widened_red = [], []
+    for w, r in zip(worlds, red, strict=True):
+        j = next(i for i, m in enumerate(maps) if w.layers is m)
+        changes = {}
+        for field, masks in _VIEW_OF.items():
+            for mask in masks:
+                wide = np.zeros((1, offsets[field][-1]), dtype=bool)
+                wide[:, offsets[field][j] : offsets[field][j + 1]] = getattr(w.view, mask)
+                changes[mask] = wide
+        views.append(dataclasses.replace(w.view, **changes))
+        wide_red = np.zeros((r.shape[0], offsets["signalled"][-1]), dtype=bool)
+        wide_red[:, offsets["signalled"][j] : offsets["signalled"][j + 1]] = r
+        widened_red.append(wide_red)
+    return joined, views, widened_red
 
 
 def _pad_frames(red: np.ndarray, num_frames: int) -> np.ndarray:

@@ -79,7 +79,11 @@ class Tracks:
 
     def at(self, step: int) -> Tracks:
         """The agents at one step (a one-step ``Tracks``; invalid past the end)."""
-        return self.window(step, 1)
+        if not 0 <= step < self.num_steps:
+            return self.window(step, 1)
+        return self.with_states(
+            **{name: getattr(self, name)[:, step : step + 1] for name in (*_TRACK_STATE_FIELDS, "valid")}
+        )
 
     def without(self, rows: np.ndarray) -> Tracks:
         """The same tracks with agents at ``rows`` removed."""

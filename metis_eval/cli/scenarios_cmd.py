@@ -83,7 +83,6 @@ def cache(
     import multiprocessing
 
     from metrics.cache import cache_root
-
     from metrics.protocols import PROTOCOLS
     from metrics.traffic import TRAFFIC_MODES
 

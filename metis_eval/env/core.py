@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,15 @@ from metrics.collisions import no_at_fault_collision
 from metrics.ego_area import compute_ego_area
 from metrics.map_metrics import drivable_area_compliance, traffic_light_compliance
 from metrics.registry import MetricInput
-from metrics.scoring import ScoringOptions, StageScore, score_frame, score_stage, simulate_from, validate_plan
+from metrics.scoring import (
+    DrivenStage,
+    ScoringOptions,
+    StageScore,
+    score_frame,
+    score_stages,
+    simulate_from,
+    validate_plan,
+)
 from metrics.world import (
     FRAMES_V1,
     ScoringWorld,
@@ -38,7 +47,7 @@ from metrics.world import (
 )
 from scenarios.commands import command_at
 from scenarios.geometry import to_local
-from scenarios.kinematics import lqr_parameters
+from scenarios.kinematics import interpolate_plan, lqr_parameters, simulate_reference, tracking_start_state
 from scenarios.logs import Tracks
 from scenarios.navsim_idm import NavsimIdmTraffic
 from scenarios.reactive import ReactiveTraffic
@@ -206,15 +215,64 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
         PlanError: For a bad plan (before anything moves).
         EpisodeFinishedError: If the stage has already ended.
     """
-    if state.done:
-        raise EpisodeFinishedError("the stage has ended; reset before stepping again")
-    poses = validate_plan(plan)
-    pseudo = state.config.mode == "pseudo"
+    return step_batch([state], [plan], [info])[0]
+
+
+def step_batch(
+    states: Sequence[SimState], plans: Sequence[object], infos: Sequence[dict | None] | None = None
+) -> list[tuple[SimState, StepInfo]]:
+    """Execute one plan per state, the states side by side: one tracking call, one event check.
+
+    Raises:
+        PlanError: For a bad plan (before anything moves).
+        EpisodeFinishedError: If a stage has already ended.
+    """
+    for state in states:
+        if state.done:
+            raise EpisodeFinishedError("the stage has ended; reset before stepping again")
+    poses = [validate_plan(plan) for plan in plans]
+    infos = list(infos) if infos is not None else [None] * len(states)
+    tracked, logged = _track(states, poses)
+    moved = [
+        _drive(state, plan, states_k, logged_k, info)
+        for state, plan, states_k, logged_k, info in zip(states, poses, tracked, logged, infos, strict=True)
+    ]
+    checked = [i for i, state in enumerate(states) if state.config.events]
+    found = detect_events_batch([moved[i] for i in checked], [states[i].step for i in checked])
+    events = dict(zip(checked, found, strict=True))
+    return [
+        _finish(state, new, plan, events.get(i, {}))
+        for i, (state, new, plan) in enumerate(zip(states, moved, poses, strict=True))
+    ]
+
+
+def _ticks(state: SimState) -> int:
+    if state.config.mode == "pseudo":
+        return STAGE_STEPS
+    return min(state.config.replan_steps, state.start + STAGE_STEPS - state.step)
+
+
+def _track(states: Sequence[SimState], poses: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[bool]]:
+    """Every state's plan tracked for its ticks: one LQR call per velocity-fit kind."""
     # NAVSIM zeroes steering of a logged start; in closed loop the true state carries on.
-    logged_start = pseudo or (state.step == state.start and not state.plans and state.stage == 1)
-    ticks = STAGE_STEPS if pseudo else min(state.config.replan_steps, state.start + STAGE_STEPS - state.step)
-    params = lqr_parameters(state.config.lqr)
-    tracked = simulate_from(state.ego_state, poses, logged_start=logged_start, steps=ticks, params=params)
+    logged = [s.config.mode == "pseudo" or (s.step == s.start and not s.plans and s.stage == 1) for s in states]
+    starts = np.array(
+        [tracking_start_state(s.ego_state) if lg else s.ego_state for s, lg in zip(states, logged, strict=True)]
+    )
+    out: list[np.ndarray | None] = [None] * len(states)
+    for lqr in sorted({s.config.lqr for s in states}):
+        rows = [i for i, s in enumerate(states) if s.config.lqr == lqr]
+        reference = interpolate_plan(np.array([poses[i] for i in rows]), starts[rows])
+        steps = max(_ticks(states[i]) for i in rows)
+        tracked = simulate_reference(reference, starts[rows], lqr_parameters(lqr), steps=steps)
+        for j, i in enumerate(rows):
+            out[i] = tracked[j]
+    return out, logged  # type: ignore[return-value]
+
+
+def _drive(state: SimState, poses: np.ndarray, tracked: np.ndarray, logged_start: bool, info) -> SimState:
+    """The state after the plan's ticks: the tracked ego, the agents moved with it."""
+    ticks = _ticks(state)
     ego, valid, agents = state.ego.copy(), state.ego_valid.copy(), list(state.agents)
     current = state
     for k in range(1, ticks + 1):
@@ -224,9 +282,12 @@ def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimSt
         agents.append(snapshot)
         current = dataclasses.replace(current, step=current.step + 1)
     record = PlanRecord(state.step, poses, state.ego_state.copy(), logged_start, dict(info or {}), state.config.lqr)
-    new = dataclasses.replace(current, ego=ego, ego_valid=valid, agents=tuple(agents), plans=(*state.plans, record))
-    events = detect_events(new, since=state.step) if state.config.events else {}
+    return dataclasses.replace(current, ego=ego, ego_valid=valid, agents=tuple(agents), plans=(*state.plans, record))
+
+
+def _finish(state: SimState, new: SimState, poses: np.ndarray, events: dict) -> tuple[SimState, StepInfo]:
     reward, subscores = plan_reward(state, new, poses)
+    pseudo = state.config.mode == "pseudo"
     finished = new.step >= new.start + STAGE_STEPS
     # A pseudo-mode episode is one decision: executing it completes the task (terminated), while
     # a closed-loop stage that runs to its end is cut by time (truncated).
@@ -243,28 +304,45 @@ def agent_frames(state: SimState, num_frames: int = FRAMES_V1) -> Tracks:
 
 
 def detect_events(state: SimState, since: int) -> dict[str, Any]:
-    """Collisions, contacts, leaving the road and red lights on the ticks after step ``since``."""
-    executed = state.executed[None]
-    frames = agent_frames(state)
-    layers = map_layers(state.scenario.roadmap, state.scenario.route)
-    view = route_view(state.scenario.roadmap, state.scenario.route)
-    red = red_lights(state.scenario, layers, state.start, frames.num_steps)
-    world = ScoringWorld.single(layers, view, frames, red, None)
+    """Collisions, leaving the road and red lights on the ticks after step ``since``."""
+    return detect_events_batch([state], [since])[0]
+
+
+def detect_events_batch(states: Sequence[SimState], since: Sequence[int]) -> list[dict[str, Any]]:
+    """:func:`detect_events` for several stages (of any scenes) in one scoring call."""
+    if not states:
+        return []
+    length = max(len(s.executed) for s in states)
+    executed = np.array(
+        [np.concatenate([s.executed, np.repeat(s.executed[-1:], length - len(s.executed), 0)]) for s in states]
+    )
+    worlds = []
+    for state in states:
+        frames = agent_frames(state)
+        layers = map_layers(state.scenario.roadmap, state.scenario.route)
+        red = red_lights(state.scenario, layers, state.start, frames.num_steps)
+        worlds.append(
+            ScoringWorld.single(layers, route_view(state.scenario.roadmap, state.scenario.route), frames, red, None)
+        )
+    world = ScoringWorld.stack(worlds).with_proposals(np.arange(len(states)))
     inputs = MetricInput(executed, world, compute_ego_area(executed, world), {})
-    first = since - state.start + 1
-    nc = no_at_fault_collision(inputs)
-    dac = drivable_area_compliance(inputs)
-    tlc = traffic_light_compliance(inputs)
+    nc, dac, tlc = no_at_fault_collision(inputs), drivable_area_compliance(inputs), traffic_light_compliance(inputs)
+    out = []
+    for i, (state, step) in enumerate(zip(states, since, strict=True)):
+        first, last = step - state.start + 1, len(state.executed) - 1  # rows past ``last`` only repeat it
 
-    def new_at(result) -> bool:
-        return bool(result.value[0] < 1.0 and result.first_step[0] >= first)
+        def new_at(result, i=i, first=first, last=last) -> bool:
+            return bool(result.value[i] < 1.0 and first <= result.first_step[i] <= last)
 
-    return {
-        "collision": new_at(nc),
-        "collision_track": int(nc.detail["track_id"][0]) if new_at(nc) else -1,
-        "offroad": new_at(dac),
-        "red_light": new_at(tlc),
-    }
+        out.append(
+            {
+                "collision": new_at(nc),
+                "collision_track": int(nc.detail["track_id"][i]) if new_at(nc) else -1,
+                "offroad": new_at(dac),
+                "red_light": new_at(tlc),
+            }
+        )
+    return out
 
 
 def plan_reward(before: SimState, after: SimState, poses: np.ndarray) -> tuple[float, dict[str, float]]:
@@ -323,22 +401,52 @@ def score(state: SimState, options: ScoringOptions = ScoringOptions()) -> StageS
     Raises:
         ValueError: If the stage has not been driven to its end.
     """
-    if state.step < state.start + STAGE_STEPS:
-        raise ValueError(f"stage not finished: at step {state.step - state.start} of {STAGE_STEPS}")
-    human = (
-        state.stage == 1 and state.scenario.kind is SceneKind.ORIGINAL and state.start == state.scenario.current_index
-    )
-    return score_stage(
+    return score_batch([state], options)[0]
+
+
+def score_batch(states: Sequence[SimState], options: ScoringOptions = ScoringOptions()) -> list[StageScore]:
+    """The stages' scores (of any scenes) in one call; every plan's 4 s track in one call too.
+
+    Raises:
+        ValueError: If a stage has not been driven to its end.
+    """
+    for state in states:
+        if state.step < state.start + STAGE_STEPS:
+            raise ValueError(f"stage not finished: at step {state.step - state.start} of {STAGE_STEPS}")
+    track_plan_records([p for state in states for p in state.plans])
+    return score_stages([driven_stage(state) for state in states], options)
+
+
+def driven_stage(state: SimState, executed: np.ndarray | None = None, human: bool | None = None) -> DrivenStage:
+    """A stage as the scorer takes it (``executed`` defaults to the stage's 41 driven states)."""
+    if human is None:
+        human = (
+            state.stage == 1
+            and state.scenario.kind is SceneKind.ORIGINAL
+            and state.start == state.scenario.current_index
+        )
+    return DrivenStage(
         state.scenario,
         state.start,
-        state.ego,
+        state.ego if executed is None else executed,
         agent_frames(state),
-        history=state.history,
-        plan_states=[p.states for p in state.plans],
-        human=human,
-        options=options,
-        replan_steps=state.config.replan_steps,
+        state.history,
+        [p.states for p in state.plans],
+        human,
+        state.config.replan_steps,
     )
+
+
+def track_plan_records(records: Sequence[PlanRecord]) -> None:
+    """Fill the 4 s tracks of plans that do not have one yet, in one call per velocity fit."""
+    todo = [r for r in records if "states" not in r.__dict__]
+    for lqr in sorted({r.lqr for r in todo}):
+        rows = [r for r in todo if r.lqr == lqr]
+        starts = np.array([tracking_start_state(r.issued_from) if r.logged_start else r.issued_from for r in rows])
+        reference = interpolate_plan(np.array([r.poses for r in rows]), starts)
+        tracked = simulate_reference(reference, starts, lqr_parameters(lqr))
+        for record, states in zip(rows, tracked, strict=True):
+            record.__dict__["states"] = states  # the cached_property's slot: the same value it would compute
 
 
 # ---- observations ----------------------------------------------------------------------
