@@ -88,11 +88,19 @@ def track_plans(plans: np.ndarray, starts: np.ndarray, options: ScoringOptions) 
     return simulate_reference(interpolate_plan(plans, start), start, options.lqr_params)
 
 
-def traffic_frames(scenario: Scenario, start: int, ego_states: np.ndarray, options: ScoringOptions) -> Tracks:
-    """The background agents while ``ego_states`` (41, 11) are scored: the traffic policy's, or the log."""
+def traffic_frames(
+    scenarios: Sequence[Scenario], starts: Sequence[int], ego_states: np.ndarray | None, options: ScoringOptions
+) -> list[Tracks]:
+    """The background agents while each of ``ego_states`` (W, 41, 11) is scored: the traffic policy's, or the log.
+
+    All W rollouts go to the policy in one call; log replay needs no ego (None).
+    """
     if options.traffic is not None:
-        return options.traffic(scenario, start, ego_states)
-    return remove_initial_overlaps(scenario.tracks.window(start, FRAMES_V1), scenario.ego.states[start])
+        return options.traffic(scenarios, starts, np.asarray(ego_states, dtype=np.float64))
+    return [
+        remove_initial_overlaps(sc.tracks.window(start, FRAMES_V1), sc.ego.states[start])
+        for sc, start in zip(scenarios, starts, strict=True)
+    ]
 
 
 def frame_world(
@@ -139,9 +147,10 @@ def _scored_alone(
     specs: Sequence[FrameSpec], references: list[FrameReference], options: ScoringOptions
 ) -> list[FrameReference]:
     """The references scored alone in their log-replay worlds (history from the log), one call."""
+    scenes, starts = [spec.scenario for spec in specs], [ref.start for ref in references]
     worlds = [
-        frame_world(spec.scenario, ref.start, traffic_frames(spec.scenario, ref.start, None, options), ref, "log")
-        for spec, ref in zip(specs, references, strict=True)
+        frame_world(spec.scenario, ref.start, frames, ref, "log")
+        for spec, ref, frames in zip(specs, references, traffic_frames(scenes, starts, None, options), strict=True)
     ]
     world = ScoringWorld.stack(worlds).with_proposals(np.arange(len(worlds)))
     results, _ = score_proposals(np.array([r.reference_states for r in references]), world, V2_METRICS)
@@ -163,10 +172,13 @@ def _with_humans(
     if not rows:
         return references
     states = track_plans(np.array([plans[i] for i in rows]), np.array([references[i].ego_state for i in rows]), options)
-    worlds = []
-    for i, human in zip(rows, states, strict=True):
-        scene, start = specs[i].scenario, references[i].start
-        worlds.append(frame_world(scene, start, traffic_frames(scene, start, human, options), references[i], None))
+    scenes, starts = [specs[i].scenario for i in rows], [references[i].start for i in rows]
+    worlds = [
+        frame_world(scene, start, frames, references[i], None)
+        for i, scene, start, frames in zip(
+            rows, scenes, starts, traffic_frames(scenes, starts, states, options), strict=True
+        )
+    ]
     world = ScoringWorld.stack(worlds).with_proposals(np.arange(len(worlds)))
     results, _ = score_proposals(states, world, V2_METRICS)
     out = list(references)

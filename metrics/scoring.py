@@ -150,9 +150,10 @@ def score_frames(
         references = references_for(specs, options)
     egos = np.array([ref.ego_state for ref in references])
     agents = track_plans(np.asarray(plans, dtype=np.float64), egos, options)
+    frames = traffic_frames([spec.scenario for spec in specs], [ref.start for ref in references], agents, options)
     worlds = [
-        frame_world(spec.scenario, ref.start, traffic_frames(spec.scenario, ref.start, states, options), ref, "log")
-        for spec, ref, states in zip(specs, references, agents, strict=True)
+        frame_world(spec.scenario, ref.start, agents_k, ref, "log")
+        for spec, ref, agents_k in zip(specs, references, frames, strict=True)
     ]
     world, w = ScoringWorld.stack(worlds), len(worlds)
     if options.reactive:  # the reference is judged among agents reacting to the agent, as in NAVSIM

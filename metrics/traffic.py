@@ -12,31 +12,39 @@ Reactive policies see the simulated ego; their frame 0 is the log, unfiltered, a
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from metrics.world import FRAMES_V1
 from scenarios.logs import Tracks
 from scenarios.navsim_idm import navsim_idm_rollout
-from scenarios.reactive import reactive_rollout
+from scenarios.reactive import reactive_rollouts
 from scenarios.scenario import Scenario
 
 TRAFFIC_MODES = ("log", "reactive", "navsim-idm")
 """Traffic modes, as the CLI, configs, tables and recordings name them."""
 
-TrafficPolicy = Callable[[Scenario, int, np.ndarray], Tracks]
-"""(scenario, start step, (41, 11) ego states) -> agent frames; reactive traffic reacts to the ego."""
+TrafficPolicy = Callable[[Sequence[Scenario], Sequence[int], np.ndarray], list[Tracks]]
+"""(scenarios, start steps, (W, 41, 11) ego states) -> one agent-frames ``Tracks`` per rollout.
+
+Batched: a scorer asks for all the rollouts of a scene's frames (or proposals) at once, and
+reactive traffic reacts to each rollout's own ego.
+"""
 
 
-def reactive_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> Tracks:
-    """This project's reactive drivers reacting to ``ego_states`` (41, 11) from log step ``start``, 50 frames."""
-    return reactive_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
+def reactive_policy(scenarios: Sequence[Scenario], starts: Sequence[int], ego_states: np.ndarray) -> list[Tracks]:
+    """This project's reactive drivers reacting to each ego (W, 41, 11), 50 frames each, in one fleet."""
+    return reactive_rollouts(scenarios, starts, ego_states, extra_frames=FRAMES_V1 - ego_states.shape[1])
 
 
-def navsim_idm_policy(scenario: Scenario, start: int, ego_states: np.ndarray) -> Tracks:
-    """NAVSIM's reactive IDM reacting to ``ego_states`` (41, 11) from log step ``start``, 50 frames."""
-    return navsim_idm_rollout(scenario, start, ego_states, extra_frames=FRAMES_V1 - len(ego_states))
+def navsim_idm_policy(scenarios: Sequence[Scenario], starts: Sequence[int], ego_states: np.ndarray) -> list[Tracks]:
+    """NAVSIM's reactive IDM reacting to each ego (W, 41, 11), 50 frames each."""
+    extra = FRAMES_V1 - ego_states.shape[1]
+    return [
+        navsim_idm_rollout(sc, start, ego, extra_frames=extra)
+        for sc, start, ego in zip(scenarios, starts, ego_states, strict=True)
+    ]
 
 
 _POLICIES: dict[str, TrafficPolicy | None] = {"log": None, "reactive": reactive_policy, "navsim-idm": navsim_idm_policy}

@@ -459,45 +459,55 @@ class TrafficControl:
         """
         for conflict in self.conflicts.get(lane_id, ()):
             upstream = dict(conflict.upstream)
-            need = _time_to_cover(distance + conflict.s_self + 6.0, speed, accel)
-            for who, other_lane, s, other_speed, length in users:
-                if who is me or other_lane not in upstream:
-                    continue
-                gap = upstream[other_lane] - s
-                if gap < -(length / 2.0 + 2.0) or gap > 100.0:
-                    continue
-                if gap <= length / 2.0 + 2.0:
-                    return True
-                if (gap - length / 2.0) / max(other_speed, 0.5) < need + margin:
-                    return True
+            need = time_to_cover(distance + conflict.s_self + 6.0, speed, accel)
+            seen = [
+                (upstream[lane] - s, length, v)
+                for who, lane, s, v, length in users
+                if who is not me and lane in upstream
+            ]
+            if seen and cuts_off(need, *np.array(seen).T, margin).any():
+                return True
         return False
 
 
-def _time_to_cover(distance: float, speed: float, accel: float, top_speed: float = 10.0) -> float:
-    """Seconds to travel ``distance`` m from ``speed`` accelerating at ``accel`` up to ``top_speed``."""
-    speed = max(speed, 0.0)
-    if speed >= top_speed:
-        return distance / max(speed, 0.1)
+def cuts_off(
+    need: np.ndarray, gap: np.ndarray, length: np.ndarray, speed: np.ndarray, margin: float = 2.0
+) -> np.ndarray:
+    """Whether priority users ``gap`` m before a conflict point forbid entering it (elementwise).
+
+    A user within half its length + 2 m of the point blocks it; one within 100 m blocks it if it
+    arrives less than ``need + margin`` s from now (``need``: the yielding driver's time to
+    reach and clear the point).
+    """
+    half = length / 2.0 + 2.0
+    considered = (gap >= -half) & (gap <= 100.0)
+    return considered & ((gap <= half) | ((gap - length / 2.0) / np.maximum(speed, 0.5) < need + margin))
+
+
+def time_to_cover(distance, speed, accel: float, top_speed: float = 10.0):
+    """Seconds to travel ``distance`` m from ``speed`` accelerating at ``accel`` up to ``top_speed`` (elementwise)."""
+    speed = np.maximum(speed, 0.0)
     t_acc = (top_speed - speed) / accel
     d_acc = speed * t_acc + 0.5 * accel * t_acc**2
-    if d_acc >= distance:
-        return (-speed + np.sqrt(speed**2 + 2.0 * accel * distance)) / accel
-    return t_acc + (distance - d_acc) / top_speed
+    with np.errstate(invalid="ignore"):  # the root of a branch not taken may be imaginary
+        reach = (-speed + np.sqrt(speed**2 + 2.0 * accel * distance)) / accel
+    accelerating = np.where(d_acc >= distance, reach, t_acc + (distance - d_acc) / top_speed)
+    return np.where(speed >= top_speed, distance / np.maximum(speed, 0.1), accelerating)
 
 
-def idm_free_accel(speed: float, target: float, comfort_acc: float, delta: float = 4.0) -> float:
-    """IDM free-road term."""
-    return comfort_acc * (1.0 - (max(speed, 0.0) / max(target, 0.1)) ** delta)
+def idm_free_accel(speed, target, comfort_acc: float, delta: float = 4.0):
+    """IDM free-road term (elementwise)."""
+    return comfort_acc * (1.0 - (np.maximum(speed, 0.0) / np.maximum(target, 0.1)) ** delta)
 
 
-def idm_gap_accel(speed: float, target: float, gap: float, closing: float, params: IdmParameters) -> float:
-    """IDM acceleration behind a leader ``gap`` m ahead closing at ``closing`` m/s."""
-    desired = params.min_gap + max(
+def idm_gap_accel(speed, target, gap, closing, params: IdmParameters):
+    """IDM acceleration behind a leader ``gap`` m ahead closing at ``closing`` m/s (elementwise)."""
+    desired = params.min_gap + np.maximum(
         0.0, speed * params.time_headway + speed * closing / (2.0 * np.sqrt(params.comfort_acc * params.comfort_decel))
     )
     return (
         idm_free_accel(speed, target, params.comfort_acc, params.delta)
-        - params.comfort_acc * (desired / max(gap, 0.1)) ** 2
+        - params.comfort_acc * (desired / np.maximum(gap, 0.1)) ** 2
     )
 
 

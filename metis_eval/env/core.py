@@ -5,9 +5,9 @@
 
 A :class:`SimState` holds the log (the scenario) and the simulated ego and agent trajectories
 side by side, with valid masks, as Waymax's ``SimulatorState``. Reactive traffic is a
-highway-env simulation; its handle lives in the state and moves forward with it, so a state can
-be stepped once: stepping an older state raises :class:`StaleStateError` instead of silently
-continuing from the wrong traffic.
+simulation whose handle lives in the state and moves forward with it (the traffic of states
+stepped together moves in one call), so a state can be stepped once: stepping an older state
+raises :class:`StaleStateError` instead of silently continuing from the wrong traffic.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from scenarios.geometry import to_local
 from scenarios.kinematics import interpolate_plan, lqr_parameters, simulate_reference, tracking_start_state
 from scenarios.logs import Tracks
 from scenarios.navsim_idm import NavsimIdmTraffic
-from scenarios.reactive import ReactiveTraffic
+from scenarios.reactive import ReactiveTraffic, tick_all
 from scenarios.scenario import Scenario, instruction_for
 from scenarios.types import SIM_DT, STAGE_STEPS, AgentType, LightState, SceneKind
 
@@ -197,15 +197,27 @@ def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, a
     return None
 
 
-def _advance_agents(state: SimState, ego_now: np.ndarray) -> Tracks:
-    if state.traffic is None:
-        return state.scenario.tracks.at(state.step + 1)
-    if state.traffic.step_index != state.step:
-        raise StaleStateError(
-            f"this state is at step {state.step} but its reactive traffic has moved on to step "
-            f"{state.traffic.step_index}: a state can be stepped once"
-        )
-    return state.traffic.tick(ego_now)
+def _advance_agents(states: Sequence[SimState], egos: Sequence[np.ndarray]) -> list[Tracks]:
+    """Every state's agents one step later, its ego at ``egos`` now: the log, or its traffic's tick.
+
+    The reactive traffic of all the states moves in one call (one fleet of drivers).
+    """
+    for state in states:
+        if state.traffic is not None and state.traffic.step_index != state.step:
+            raise StaleStateError(
+                f"this state is at step {state.step} but its reactive traffic has moved on to step "
+                f"{state.traffic.step_index}: a state can be stepped once"
+            )
+    out: list[Tracks | None] = [None] * len(states)
+    fleet = [i for i, state in enumerate(states) if isinstance(state.traffic, ReactiveTraffic)]
+    for i, snapshot in zip(fleet, tick_all([states[i].traffic for i in fleet], [egos[i] for i in fleet]), strict=True):
+        out[i] = snapshot
+    for i, (state, ego) in enumerate(zip(states, egos, strict=True)):
+        if state.traffic is None:
+            out[i] = state.scenario.tracks.at(state.step + 1)
+        elif i not in fleet:
+            out[i] = state.traffic.tick(ego)
+    return out  # type: ignore[return-value]
 
 
 def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimState, StepInfo]:
@@ -233,10 +245,7 @@ def step_batch(
     poses = [validate_plan(plan) for plan in plans]
     infos = list(infos) if infos is not None else [None] * len(states)
     tracked, logged = _track(states, poses)
-    moved = [
-        _drive(state, plan, states_k, logged_k, info)
-        for state, plan, states_k, logged_k, info in zip(states, poses, tracked, logged, infos, strict=True)
-    ]
+    moved = _drive(states, poses, tracked, logged, infos)
     checked = [i for i, state in enumerate(states) if state.config.events]
     found = detect_events_batch([moved[i] for i in checked], [states[i].step for i in checked])
     events = dict(zip(checked, found, strict=True))
@@ -270,19 +279,34 @@ def _track(states: Sequence[SimState], poses: Sequence[np.ndarray]) -> tuple[lis
     return out, logged  # type: ignore[return-value]
 
 
-def _drive(state: SimState, poses: np.ndarray, tracked: np.ndarray, logged_start: bool, info) -> SimState:
-    """The state after the plan's ticks: the tracked ego, the agents moved with it."""
-    ticks = _ticks(state)
-    ego, valid, agents = state.ego.copy(), state.ego_valid.copy(), list(state.agents)
-    current = state
-    for k in range(1, ticks + 1):
-        snapshot = _advance_agents(current, ego[current.step - state.start])
-        row = current.step - state.start + 1
-        ego[row], valid[row] = tracked[k], True
-        agents.append(snapshot)
-        current = dataclasses.replace(current, step=current.step + 1)
-    record = PlanRecord(state.step, poses, state.ego_state.copy(), logged_start, dict(info or {}), state.config.lqr)
-    return dataclasses.replace(current, ego=ego, ego_valid=valid, agents=tuple(agents), plans=(*state.plans, record))
+def _drive(
+    states: Sequence[SimState], poses: Sequence[np.ndarray], tracked: list[np.ndarray], logged: list[bool], infos
+) -> list[SimState]:
+    """The states after their plans' ticks, in lockstep: the tracked egos, the agents moved with them."""
+    ticks = [_ticks(state) for state in states]
+    egos = [state.ego.copy() for state in states]
+    valid = [state.ego_valid.copy() for state in states]
+    agents = [list(state.agents) for state in states]
+    current = list(states)
+    for k in range(1, max(ticks) + 1):
+        live = [i for i, n in enumerate(ticks) if n >= k]
+        now = [egos[i][current[i].step - states[i].start] for i in live]
+        for i, snapshot in zip(live, _advance_agents([current[i] for i in live], now), strict=True):
+            row = current[i].step - states[i].start + 1
+            egos[i][row], valid[i][row] = tracked[i][k], True
+            agents[i].append(snapshot)
+            current[i] = dataclasses.replace(current[i], step=current[i].step + 1)
+    out = []
+    for i, state in enumerate(states):
+        record = PlanRecord(
+            state.step, poses[i], state.ego_state.copy(), logged[i], dict(infos[i] or {}), state.config.lqr
+        )
+        out.append(
+            dataclasses.replace(
+                current[i], ego=egos[i], ego_valid=valid[i], agents=tuple(agents[i]), plans=(*state.plans, record)
+            )
+        )
+    return out
 
 
 def _finish(state: SimState, new: SimState, poses: np.ndarray, events: dict) -> tuple[SimState, StepInfo]:
@@ -387,10 +411,10 @@ def _cv_policy(state: SimState):
     if state.config.traffic == "log":
         return None
 
-    def policy(scenario, start, ego_states):
+    def policy(scenarios, starts, ego_states):
         from metrics.world import constant_velocity_frames
 
-        return constant_velocity_frames(state.agents[-1], FRAMES_V1)
+        return [constant_velocity_frames(state.agents[-1], FRAMES_V1)] * len(scenarios)
 
     return policy
 
