@@ -138,10 +138,10 @@ def score_frames(
     options: ScoringOptions = ScoringOptions(),
     references: Sequence[FrameReference] | None = None,
 ) -> list[FrameScore]:
-    """Score one plan per frame of one scene, all frames in one tracking and one scoring call.
+    """Score one plan per frame, all frames (of one scene or several) in one tracking and one scoring call.
 
     Args:
-        specs: The frames (their scenarios share a map and route).
+        specs: The frames.
         plans: One (8, 3) plan per frame, ego frame at t0, already validated.
         options: Filter, traffic policy, tracker, cache.
         references: The frames' references (default: from the cache, built if missing).
@@ -236,15 +236,12 @@ def score_frame(
     return score_frames([spec], [plan], options, None if reference is None else [reference])[0]
 
 
-def _score_specs(
-    scenario: Scenario, specs: list[FrameSpec], plans: Mapping[str, object], options: ScoringOptions
-) -> dict[str, FrameScore]:
-    """Every frame's plan scored in one batch; a missing or bad plan raises :class:`PlanError` naming the frame."""
+def _checked_plans(scenario: Scenario, specs: list[FrameSpec], plans: Mapping[str, object]) -> list[np.ndarray]:
+    """Every frame's plan, validated; a missing or bad plan raises :class:`PlanError` naming the frame."""
     missing = [spec.key for spec in specs if spec.key not in plans]
     if missing:
         raise PlanError(f"{scenario.id}: no plan for frame(s) {', '.join(missing)}")
-    checked = [validate_plan(plans[spec.key], f"plan[{spec.key}]") for spec in specs]
-    return {spec.key: score for spec, score in zip(specs, score_frames(specs, checked, options), strict=True)}
+    return [validate_plan(plans[spec.key], f"plan[{spec.key}]") for spec in specs]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,11 +271,13 @@ def score_two_stage(
     Stage-2 weights use the distance from each stage-1 plan's *planned* end point to the
     stage-2 starts (sigma^2 = 0.1 m^2); "now" variants pair with t0, "prev" ones with t0 - 0.5 s.
     """
-    specs = two_stage_frames(scenario)
-    scores = _pair_ec(_score_specs(scenario, specs, plans, options), len(scenario.variants))
+    return score_pseudo_batch([scenario], [plans], "two-stage", options)[0]  # type: ignore[return-value]
+
+
+def _two_stage_score(scenario: Scenario, specs: list[FrameSpec], frames: dict[str, FrameScore]) -> TwoStageScore:
+    """NAVSIM's two-stage aggregation of a scene's scored frames."""
     k = len(scenario.variants)
-    if k == 0:
-        raise ValueError(f"{scenario.id}: two-stage scoring needs stage-2 variants; the scene has none")
+    scores = _pair_ec(frames, k)
     now_starts = np.array([scenario.variants[j].ego_state[:2] for j in range(k)])
     prev_starts = np.array([specs[3 + 2 * j].scenario.current_ego_state[:2] for j in range(k)])
     w_now = stage2_weights(_plan_end(scores["orig"], scenario.ego.states[scenario.current_index]), now_starts)
@@ -317,7 +316,11 @@ def score_one_stage(
     scenario: Scenario, plans: Mapping[str, object], options: ScoringOptions = ScoringOptions()
 ) -> OneStageScore:
     """Score a scene from the plans of :func:`one_stage_frames` (``run_pdm_score_one_stage.py``)."""
-    scores = _pair_ec(_score_specs(scenario, one_stage_frames(scenario), plans, options), 0)
+    return score_pseudo_batch([scenario], [plans], "one-stage", options)[0]  # type: ignore[return-value]
+
+
+def _one_stage_score(scenario: Scenario, specs: list[FrameSpec], frames: dict[str, FrameScore]) -> OneStageScore:
+    scores = _pair_ec(frames, 0)
     orig = scores["orig"]
     return OneStageScore(scores, orig.epdms, dict(orig.subscores), orig.pdms)
 
@@ -326,9 +329,37 @@ def score_pseudo(
     scenario: Scenario, plans: Mapping[str, object], protocol: str, options: ScoringOptions = ScoringOptions()
 ) -> OneStageScore | TwoStageScore:
     """Score a scene's plans under a protocol (``one-stage`` or ``two-stage``)."""
+    return score_pseudo_batch([scenario], [plans], protocol, options)[0]
+
+
+def score_pseudo_batch(
+    scenarios: Sequence[Scenario],
+    plans: Sequence[Mapping[str, object]],
+    protocol: str,
+    options: ScoringOptions = ScoringOptions(),
+) -> list[OneStageScore | TwoStageScore]:
+    """Score several scenes' plans under a protocol: every frame of every scene in one scoring call.
+
+    Raises:
+        PlanError: For a missing or bad plan, naming the scene and frame (before anything is scored).
+        ValueError: For an unknown protocol, or a two-stage scene without stage-2 variants.
+    """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, found {protocol!r}")
-    return (score_one_stage if protocol == "one-stage" else score_two_stage)(scenario, plans, options)
+    specs = [protocol_frames(scenario, protocol) for scenario in scenarios]
+    if protocol == "two-stage":
+        for scenario in scenarios:
+            if not scenario.variants:
+                raise ValueError(f"{scenario.id}: two-stage scoring needs stage-2 variants; the scene has none")
+    checked = [_checked_plans(sc, sp, p) for sc, sp, p in zip(scenarios, specs, plans, strict=True)]
+    flat = score_frames([s for sp in specs for s in sp], [p for ps in checked for p in ps], options)
+    aggregate = _one_stage_score if protocol == "one-stage" else _two_stage_score
+    out, first = [], 0
+    for scenario, scene_specs in zip(scenarios, specs, strict=True):
+        frames = {spec.key: flat[first + i] for i, spec in enumerate(scene_specs)}
+        out.append(aggregate(scenario, scene_specs, frames))
+        first += len(scene_specs)
+    return out
 
 
 def _plan_end(frame: FrameScore, logged: np.ndarray) -> np.ndarray:

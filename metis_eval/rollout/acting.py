@@ -1,0 +1,128 @@
+"""Calling the agent: batched planning with per-observation fallbacks, timeouts, plan checks."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+import numpy as np
+
+from agents.base import Agent
+from agents.types import Observation, Trajectory
+from metis_eval.env.config import EnvConfig
+from metis_eval.rollout.results import RolloutOptions
+from metrics.scoring import PlanError, validate_plan
+
+
+class AgentError(Exception):
+    """The agent raised or returned an unusable plan."""
+
+
+class StepTimeout(BaseException):
+    """A planning call ran past ``RolloutOptions.step_timeout``."""
+
+
+@contextlib.contextmanager
+def deadline(seconds: float | None):
+    """Raise :class:`StepTimeout` in the main thread if the block runs longer than ``seconds``."""
+    if not seconds or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise StepTimeout(f"the agent took longer than {seconds:g} s to plan (step timeout)")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: str) -> EnvConfig:
+    """The environment configuration a mode runs with: the sensors this agent asks for."""
+    return EnvConfig(
+        mode=mode,
+        traffic=traffic,
+        lqr=options.lqr,
+        camera=options.camera if "camera" in agent.sensors else None,
+        bev=options.bev if "bev" in agent.sensors else None,
+        reward="epdms" if mode == "closed-loop" and options.step_scores else "none",
+    )
+
+
+class PlanTimeout(AgentError):
+    """One observation's planning ran past the step timeout."""
+
+
+def act(
+    agent: Agent, observations: list[Observation], timeout: float | None = None, scenes: list | None = None
+) -> list[Trajectory | AgentError]:
+    """Plans for a batch; if the batch call fails or times out, each observation is retried alone.
+
+    A batch that times out is retried one observation at a time, each with the full timeout, so
+    only the scenes whose own planning hangs end as ``timeout``.
+
+    Args:
+        scenes: Which scene each observation belongs to (default: each its own). Once one of a
+            scene's observations times out alone, the scene's others in the batch are not
+            planned: the scene has already failed, and a hanging agent costs one timeout per
+            scene instead of one per frame.
+    """
+    try:
+        with deadline(timeout):
+            return _act_unguarded(agent, observations)
+    except StepTimeout as err:
+        if len(observations) == 1:
+            return [PlanTimeout(str(err))]
+    out: list[Trajectory | AgentError] = []
+    timed_out: dict[int, PlanTimeout] = {}
+    for k, observation in enumerate(observations):
+        scene = id(scenes[k]) if scenes is not None else k
+        if scene in timed_out:
+            out.append(timed_out[scene])
+            continue
+        try:
+            with deadline(timeout):
+                out += _act_unguarded(agent, [observation])
+        except StepTimeout as err:
+            timed_out[scene] = PlanTimeout(str(err))
+            out.append(timed_out[scene])
+    return out
+
+
+def _act_unguarded(agent: Agent, observations: list[Observation]) -> list[Trajectory | AgentError]:
+    try:
+        plans = agent.act_batch(observations)
+        if len(plans) != len(observations):
+            raise AgentError(f"act_batch returned {len(plans)} plans for {len(observations)} observations")
+        return list(plans)
+    except Exception:
+        out: list[Trajectory | AgentError] = []
+        for observation in observations:
+            try:
+                out.append(agent.act(observation))
+            except Exception as err:
+                out.append(AgentError(f"{type(err).__name__}: {err}"))
+        return out
+
+
+def plan_poses(plan: Trajectory | AgentError | object) -> np.ndarray:
+    """The poses of what the agent returned (an :class:`AgentError` it produced is raised)."""
+    if isinstance(plan, AgentError):
+        raise plan
+    poses = getattr(plan, "poses", None)
+    if poses is None:
+        raise AgentError(f"the agent returned a {type(plan).__name__}, expected a Trajectory")
+    return np.asarray(poses)
+
+
+def valid_poses(plan, key: str) -> np.ndarray:
+    """The plan's (8, 3) poses, checked; an unusable plan raises :class:`AgentError` naming ``key``."""
+    try:
+        return validate_plan(plan_poses(plan), f"plan[{key}]")
+    except PlanError as err:
+        raise AgentError(f"invalid plan: {err}") from None
