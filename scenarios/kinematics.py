@@ -281,8 +281,24 @@ def lqr_commands(
         * params.q_longitudinal
         * (v - v_ref)
     )
+    steering_rate = _lateral_command(states, reference[:, step], accel, window, params, bicycle)
+    stopping = (v_ref <= params.stopping_velocity) & (v <= params.stopping_velocity)
+    accel = np.where(stopping, -params.stopping_gain * (v - v_ref), accel)
+    steering_rate = np.where(stopping, 0.0, steering_rate)
+    return accel, steering_rate
 
-    ref_pose = reference[:, step]
+
+def _lateral_command(
+    states: np.ndarray,
+    ref_pose: np.ndarray,
+    accel: np.ndarray,
+    window: np.ndarray,
+    params: LqrParameters,
+    bicycle: BicycleParameters,
+) -> np.ndarray:
+    """The one-step LQR steering rate over the horizon's composed lateral dynamics (P,)."""
+    dt, n = bicycle.dt, params.horizon
+    v = states[:, S.VX]
     dx, dy = states[:, S.X] - ref_pose[:, 0], states[:, S.Y] - ref_pose[:, 1]
     lateral = -dx * np.sin(ref_pose[:, 2]) + dy * np.cos(ref_pose[:, 2])
     heading_error = wrap_angle(states[:, S.HEADING] - ref_pose[:, 2])
@@ -314,12 +330,7 @@ def lqr_commands(
     error[:, 2] = wrap_angle(error[:, 2])
     q = np.asarray(params.q_lateral)
     gain = np.sum(b_total * q * b_total, axis=1) + params.r_lateral
-    steering_rate = -np.sum(b_total * q * error, axis=1) / gain
-
-    stopping = (v_ref <= params.stopping_velocity) & (v <= params.stopping_velocity)
-    accel = np.where(stopping, -params.stopping_gain * (v - v_ref), accel)
-    steering_rate = np.where(stopping, 0.0, steering_rate)
-    return accel, steering_rate
+    return -np.sum(b_total * q * error, axis=1) / gain
 
 
 def _exclusive_cumsum(values: np.ndarray) -> np.ndarray:

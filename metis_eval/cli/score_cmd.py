@@ -23,28 +23,36 @@ def _stdout() -> Console:
     return Console(width=None if sys.stdout.isatty() else 160)
 
 
+AgentOptions = Annotated[
+    list[str] | None, typer.Option("--agent-option", "-o", help="Agent option KEY=VALUE (repeatable).")
+]
+TrafficOption = Annotated[
+    str | None,
+    typer.Option(
+        help="log (replay), navsim-idm (NAVSIM's reactive IDM) or reactive (our IDM drivers); "
+        "default: the suite's (navtest, mini: log; navhard: navsim-idm)."
+    ),
+]
+ProtocolOption = Annotated[
+    str | None,
+    typer.Option(
+        help="Pseudo mode: one-stage (navtest's) or two-stage (navhard's); default: the suite's. "
+        "Closed loop always drives two stages."
+    ),
+]
+StepScoresOption = Annotated[
+    bool, typer.Option(help="Also score every closed-loop plan one-shot (diagnostics in the recordings).")
+]
+
+
 def score(
     agent: Annotated[str, typer.Option(help="Agent: a registry name (metis, pdm_closed, ...) or file.py:Class.")],
     suite: Annotated[str, typer.Option(help="Suite: mini, navtest, navhard, ...")] = "mini",
     checkpoint: Annotated[Path | None, typer.Option(help="Checkpoint directory (learned agents).")] = None,
-    agent_option: Annotated[
-        list[str] | None, typer.Option("--agent-option", "-o", help="Agent option KEY=VALUE (repeatable).")
-    ] = None,
+    agent_option: AgentOptions = None,
     mode: Annotated[str, typer.Option(help="pseudo (NAVSIM one-shot) or closed-loop.")] = "closed-loop",
-    traffic: Annotated[
-        str | None,
-        typer.Option(
-            help="log (replay), navsim-idm (NAVSIM's reactive IDM) or reactive (our IDM drivers); "
-            "default: the suite's (navtest, mini: log; navhard: navsim-idm)."
-        ),
-    ] = None,
-    protocol: Annotated[
-        str | None,
-        typer.Option(
-            help="Pseudo mode: one-stage (navtest's) or two-stage (navhard's); default: the suite's. "
-            "Closed loop always drives two stages."
-        ),
-    ] = None,
+    traffic: TrafficOption = None,
+    protocol: ProtocolOption = None,
     lqr: Annotated[str, typer.Option(help="Tracker velocity fit: navsim (as NAVSIM runs) or corrected.")] = "navsim",
     out: Annotated[Path | None, typer.Option(help="Run directory (default: runs/<agent>-<suite>-<mode>).")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (or Ray actors).")] = 1,
@@ -53,9 +61,7 @@ def score(
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a private local Ray).")] = None,
     num_scenes: Annotated[int | None, typer.Option(min=1, help="Score only the first N scenes.")] = None,
     record: Annotated[bool, typer.Option(help="Write an MCAP recording per scene.")] = True,
-    step_scores: Annotated[
-        bool, typer.Option(help="Also score every closed-loop plan one-shot (diagnostics in the recordings).")
-    ] = False,
+    step_scores: StepScoresOption = False,
     step_timeout: Annotated[float, typer.Option(help="Seconds per planning call before its scenes time out.")] = 600.0,
     threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
     root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,

@@ -64,23 +64,29 @@ def train(
         "command": _command_line(ctx),
     }
     with _bar() as bar:
-        tasks = {}
-
-        def on_progress(phase: str, step: int, total: int, metrics: dict[str, float]) -> None:
-            if phase not in tasks:
-                tasks[phase] = bar.add_task(f"training {phase}", total=total, info="")
-            if step % 10 == 0 or step == total:
-                info = " ".join(f"{k} {v:.4f}" for k, v in metrics.items())
-                bar.update(tasks[phase], completed=step, info=info)
-                if not console.is_terminal and (step % 100 == 0 or step == total):
-                    console.print(f"{phase} step {step}/{total}: {info}")  # a log file gets plain lines
-
+        on_progress = _progress_reporter(bar)
         policy = run_training(data, config, options, out, resume=resume, on_progress=on_progress, metadata=metadata)
     meta = policy.metadata
     console.print(
         f"[green]saved[/] {out} in {meta['wall_time_s']:.0f} s: loss {meta['final_loss']:.4f} "
         f"(action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
     )
+
+
+def _progress_reporter(bar: Progress):
+    """A training progress callback: one bar per phase, plain lines when stderr is a log file."""
+    tasks = {}
+
+    def on_progress(phase: str, step: int, total: int, metrics: dict[str, float]) -> None:
+        if phase not in tasks:
+            tasks[phase] = bar.add_task(f"training {phase}", total=total, info="")
+        if step % 10 == 0 or step == total:
+            info = " ".join(f"{k} {v:.4f}" for k, v in metrics.items())
+            bar.update(tasks[phase], completed=step, info=info)
+            if not console.is_terminal and (step % 100 == 0 or step == total):
+                console.print(f"{phase} step {step}/{total}: {info}")  # a log file gets plain lines
+
+    return on_progress
 
 
 def _command_line(ctx: typer.Context) -> str:

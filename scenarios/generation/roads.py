@@ -224,6 +224,34 @@ def _highway_paths(design: RoadDesign, nodes: list[str], lanes: int) -> None:
         design.paths[f"lane{i}"] = [(a, b, i) for a, b in design.info["segments"]]
 
 
+def _on_ramp(design: RoadDesign, x_join: float, width: float, ramp_speed: float) -> None:
+    """The merge's ramp: a straight approach (r0>r1) and a sine lane (r1>b) joining at ``x_join``."""
+    amplitude, sine_length = 5.5, 110.0
+    y_ramp = -width - 2 * amplitude
+    design.add(
+        "r0",
+        "r1",
+        StraightLane(
+            [x_join - sine_length - 150.0, y_ramp], [x_join - sine_length, y_ramp], width=width, line_types=(_C, _C)
+        ),
+        LaneMeta(ramp_speed),
+    )
+    design.add(
+        "r1",
+        "b",
+        SineLane(
+            [x_join - sine_length, y_ramp + amplitude],
+            [x_join, y_ramp + amplitude],
+            amplitude,
+            np.pi / sine_length,
+            -np.pi / 2,
+            width=width,
+            line_types=(_C, _C),
+        ),
+        LaneMeta(ramp_speed),
+    )
+
+
 def merge_highway(rng: np.random.Generator) -> RoadDesign:
     """A highway with an on-ramp: a sine ramp into an acceleration lane that ends (index 0 of b>c)."""
     lanes = int(rng.integers(2, 4))
@@ -257,31 +285,7 @@ def merge_highway(rng: np.random.Generator) -> RoadDesign:
         )
     pose = np.array([start_b[0] + accel_length, 0.0, 0.0])
     pose = _add_straight_block(design, "c", "d", pose, 450.0, lanes, width, main)
-    amplitude, sine_length = 5.5, 110.0
-    y_ramp = -width - 2 * amplitude
-    x_join = start_b[0]
-    design.add(
-        "r0",
-        "r1",
-        StraightLane(
-            [x_join - sine_length - 150.0, y_ramp], [x_join - sine_length, y_ramp], width=width, line_types=(_C, _C)
-        ),
-        LaneMeta(ramp_speed),
-    )
-    design.add(
-        "r1",
-        "b",
-        SineLane(
-            [x_join - sine_length, y_ramp + amplitude],
-            [x_join, y_ramp + amplitude],
-            amplitude,
-            np.pi / sine_length,
-            -np.pi / 2,
-            width=width,
-            line_types=(_C, _C),
-        ),
-        LaneMeta(ramp_speed),
-    )
+    _on_ramp(design, float(start_b[0]), width, ramp_speed)
     design.paths["ramp"] = [("r0", "r1", 0), ("r1", "b", 0), ("b", "c", 0)]
     for i in range(lanes):
         design.paths[f"lane{i}"] = [("a", "b", i), ("b", "c", i + 1), ("c", "d", i)]
@@ -390,76 +394,11 @@ def _add_connectors(design: RoadDesign, k: int, arms, d: float, w: float, signal
 
 def roundabout(rng: np.random.Generator) -> RoadDesign:
     """A single-lane roundabout with four arms; entries yield to the ring (counter-clockwise)."""
-    w = 4.0
-    ring_width = 5.0  # single-lane rings are wider than their arms (room for the swept path)
     radius = float(rng.uniform(20.0, 26.0))
-    fillet = 16.0
-    offset = w / 2 + 0.75
     approach = 140.0
     design = _design("roundabout", info={"radius": radius, "approach": approach, "arms": (0, 1, 2, 3)})
-    ring_angles = {}
-    for k in range(4):
-        rot = _arm_frame(k)
-        entry, exit_, _ = _fillets(radius, fillet, offset)
-        ring_angles[k] = (rot + exit_["ring_angle"], rot + entry["ring_angle"])
-        t1 = _rotate(entry["line_point"], rot)
-        design.add(
-            f"a{k}",
-            f"n{k}",
-            StraightLane(t1 + _rotate([approach, 0.0], rot), t1, width=w, line_types=(_S, _C)),
-            LaneMeta(URBAN_SPEED),
-        )
-        design.add(
-            f"n{k}",
-            f"r{k}e",
-            CircularLane(
-                _rotate(entry["center"], rot),
-                fillet,
-                entry["phase0"] + rot,
-                entry["phase1"] + rot,
-                clockwise=False,
-                width=w,
-                line_types=(_N, _C),
-            ),
-            LaneMeta(7.0, is_intersection=True, junction="R", rank=0),
-        )
-        design.add(
-            f"r{k}x",
-            f"m{k}",
-            CircularLane(
-                _rotate(exit_["center"], rot),
-                fillet,
-                exit_["phase0"] + rot,
-                exit_["phase1"] + rot,
-                clockwise=False,
-                width=w,
-                line_types=(_N, _C),
-            ),
-            LaneMeta(7.0, is_intersection=True, junction="R", rank=1),
-        )
-        t4 = _rotate(exit_["line_point"], rot)
-        design.add(
-            f"m{k}",
-            f"z{k}",
-            StraightLane(t4, t4 + _rotate([approach, 0.0], rot), width=w, line_types=(_N, _C)),
-            LaneMeta(URBAN_SPEED),
-        )
-    for k in range(4):
-        x_angle, e_angle = ring_angles[k]
-        next_x = ring_angles[(k + 1) % 4][0] + (2 * np.pi if k == 3 else 0.0)
-        ring = LaneMeta(8.0, is_intersection=True, junction="R", rank=2)
-        design.add(
-            f"r{k}x",
-            f"r{k}e",
-            CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=ring_width, line_types=(_C, _N)),
-            ring,
-        )
-        design.add(
-            f"r{k}e",
-            f"r{(k + 1) % 4}x",
-            CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=ring_width, line_types=(_C, _N)),
-            dataclasses.replace(ring),
-        )
+    ring_angles = {k: _roundabout_arm(design, k, radius, approach) for k in range(4)}
+    _roundabout_ring(design, ring_angles, radius)
     for k in range(4):
         for n_exit in (1, 2, 3):
             j = (k + n_exit) % 4
@@ -473,6 +412,69 @@ def roundabout(rng: np.random.Generator) -> RoadDesign:
             path += [(f"r{j}x", f"m{j}", 0), (f"m{j}", f"z{j}", 0)]
             design.paths[f"{k}>{j}"] = path
     return place(design, rng)
+
+
+_ROUNDABOUT_ARM_WIDTH = 4.0
+_ROUNDABOUT_RING_WIDTH = 5.0  # single-lane rings are wider than their arms (room for the swept path)
+_ROUNDABOUT_FILLET = 16.0
+
+
+def _roundabout_arm(design: RoadDesign, k: int, radius: float, approach: float) -> tuple[float, float]:
+    """Arm ``k``: approach, entry fillet, exit fillet and departure lanes; returns its (exit, entry) ring angles."""
+    w, fillet = _ROUNDABOUT_ARM_WIDTH, _ROUNDABOUT_FILLET
+    rot = _arm_frame(k)
+    entry, exit_, _ = _fillets(radius, fillet, w / 2 + 0.75)
+    t1 = _rotate(entry["line_point"], rot)
+    design.add(
+        f"a{k}",
+        f"n{k}",
+        StraightLane(t1 + _rotate([approach, 0.0], rot), t1, width=w, line_types=(_S, _C)),
+        LaneMeta(URBAN_SPEED),
+    )
+    for (start, end), fillet_of, rank in (((f"n{k}", f"r{k}e"), entry, 0), ((f"r{k}x", f"m{k}"), exit_, 1)):
+        design.add(
+            start,
+            end,
+            CircularLane(
+                _rotate(fillet_of["center"], rot),
+                fillet,
+                fillet_of["phase0"] + rot,
+                fillet_of["phase1"] + rot,
+                clockwise=False,
+                width=w,
+                line_types=(_N, _C),
+            ),
+            LaneMeta(7.0, is_intersection=True, junction="R", rank=rank),
+        )
+    t4 = _rotate(exit_["line_point"], rot)
+    design.add(
+        f"m{k}",
+        f"z{k}",
+        StraightLane(t4, t4 + _rotate([approach, 0.0], rot), width=w, line_types=(_N, _C)),
+        LaneMeta(URBAN_SPEED),
+    )
+    return rot + exit_["ring_angle"], rot + entry["ring_angle"]
+
+
+def _roundabout_ring(design: RoadDesign, ring_angles: dict[int, tuple[float, float]], radius: float) -> None:
+    """The ring, clockwise in lane order: from each exit to the next entry, and on to the next exit."""
+    width = _ROUNDABOUT_RING_WIDTH
+    for k in range(4):
+        x_angle, e_angle = ring_angles[k]
+        next_x = ring_angles[(k + 1) % 4][0] + (2 * np.pi if k == 3 else 0.0)
+        ring = LaneMeta(8.0, is_intersection=True, junction="R", rank=2)
+        design.add(
+            f"r{k}x",
+            f"r{k}e",
+            CircularLane([0.0, 0.0], radius, x_angle, e_angle, clockwise=True, width=width, line_types=(_C, _N)),
+            ring,
+        )
+        design.add(
+            f"r{k}e",
+            f"r{(k + 1) % 4}x",
+            CircularLane([0.0, 0.0], radius, e_angle, next_x, clockwise=True, width=width, line_types=(_C, _N)),
+            dataclasses.replace(ring),
+        )
 
 
 def _fillets(radius: float, fillet: float, offset: float) -> tuple[dict, dict, float]:
