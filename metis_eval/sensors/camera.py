@@ -153,35 +153,55 @@ class MapTexture:
                 self._tiles[key] = np.asarray(Image.fromarray(fine).resize((size, size), Image.Resampling.BOX))
         return self._tiles[key]
 
+    @functools.cached_property
+    def _layers(self) -> list[tuple[str, list[np.ndarray], np.ndarray, np.ndarray]]:
+        """What a tile draws, in drawing order: (kind, shapes, (S, 2) lower and upper bounds)."""
+        roadmap = self.roadmap
+        dashes = [
+            dash
+            for lane in roadmap.lanes
+            if not lane.is_intersection
+            for boundary in (lane.left_boundary, lane.right_boundary)
+            for dash in _dashes(boundary, 3.0, 6.0)
+        ]
+        rings = [np.vstack([a.polygon, a.polygon[:1]]) for a in roadmap.areas if a.layer.value == "roadblock"]
+        layers = [
+            ("area", [a.polygon for a in roadmap.areas]),
+            ("junction", [lane.polygon_coords for lane in roadmap.lanes if lane.is_intersection]),
+            ("crosswalk", [w.polygon for w in roadmap.crosswalks]),
+            ("dash", dashes),
+            ("ring", rings),
+            ("stop", [line.points for line in roadmap.stop_lines]),
+        ]
+        return [
+            (kind, shapes, *_bounds([np.asarray(shape, dtype=np.float64) for shape in shapes]))
+            for kind, shapes in layers
+        ]
+
     def _rasterise(self, tx: int, ty: int) -> np.ndarray:
         image = Image.new("RGB", (self.tile_px, self.tile_px), GRASS)
         draw = ImageDraw.Draw(image)
         origin = np.array([tx * self.tile_m, ty * self.tile_m])
+        # Shapes wholly outside the tile (by more than the widest line) leave no texel: skip them.
+        low, high = origin - 1.0, origin + self.tile_m + 1.0
 
         def px(points: np.ndarray) -> list[tuple[float, float]]:
             local = (np.asarray(points) - origin) / self.resolution
             return [(float(x), float(y)) for x, y in local]
 
-        for area in self.roadmap.areas:
-            draw.polygon(px(area.polygon), fill=ASPHALT)
-        for lane in self.roadmap.lanes:
-            if lane.is_intersection:
-                draw.polygon(px(lane.polygon_coords), fill=JUNCTION)
-        for walk in self.roadmap.crosswalks:
-            _zebra(draw, walk.polygon, px)
-        width_px = max(1, round(0.15 / self.resolution))
-        for lane in self.roadmap.lanes:
-            if lane.is_intersection:
-                continue
-            for boundary in (lane.left_boundary, lane.right_boundary):
-                for dash in _dashes(boundary, 3.0, 6.0):
-                    draw.line(px(dash), fill=MARKING, width=width_px)
-        for area in self.roadmap.areas:
-            if area.layer.value == "roadblock":
-                ring = np.vstack([area.polygon, area.polygon[:1]])
-                draw.line(px(ring), fill=MARKING, width=width_px)
-        for line in self.roadmap.stop_lines:
-            draw.line(px(line.points), fill=MARKING, width=max(1, round(0.4 / self.resolution)))
+        thin, thick = max(1, round(0.15 / self.resolution)), max(1, round(0.4 / self.resolution))
+        for kind, shapes, lower, upper in self._layers:
+            near = np.flatnonzero((upper >= low).all(axis=1) & (lower <= high).all(axis=1))
+            for k in near:
+                shape = shapes[k]
+                if kind == "area":
+                    draw.polygon(px(shape), fill=ASPHALT)
+                elif kind == "junction":
+                    draw.polygon(px(shape), fill=JUNCTION)
+                elif kind == "crosswalk":
+                    _zebra(draw, shape, px)
+                else:
+                    draw.line(px(shape), fill=MARKING, width=thick if kind == "stop" else thin)
         return np.asarray(image)  # row = y, column = x (texture space)
 
     def sample(self, x: np.ndarray, y: np.ndarray, level: np.ndarray) -> np.ndarray:
@@ -202,6 +222,13 @@ class MapTexture:
             row = np.clip(((y[idx] - ty[i0] * self.tile_m) / res).astype(np.int64), 0, n - 1)
             out[idx] = tile[row, col]
         return out
+
+
+def _bounds(shapes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 2) lower and upper corners of each shape's bounding box."""
+    if not shapes:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.array([s.min(axis=0) for s in shapes]), np.array([s.max(axis=0) for s in shapes])
 
 
 def _dashes(line: np.ndarray, dash: float, gap: float) -> list[np.ndarray]:
