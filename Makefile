@@ -19,8 +19,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	touch $(STAMP)
 
+# --durations=15: every run shows where the test time goes (the suite aims at 5 minutes on 2 cores).
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadfile -q
+	$(BIN)/python -m pytest -n 2 --dist loadfile -q --durations=15
 
 # The main job: the shipped Metis checkpoint and the baselines on the shipped mini suite in both
 # modes, the leaderboard (markdown on stdout, HTML report), and a GIF of one Metis scene.
@@ -34,6 +35,8 @@ demo: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
 	$(BIN)/python benchmarks/bench_metrics.py
+	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_traffic.py
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_metis.py
 	$(BIN)/python benchmarks/bench_recording.py

@@ -7,6 +7,9 @@ import os
 import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # never "dummy": blank frames
+# pytest -n 2 already fills both cores: a second torch/BLAS thread per worker only oversubscribes
+# them (a 3 s test measured 74 s when two torch tests met), as `make test` also sets.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,37 @@
+"""Identical scores and MCAP payloads whatever the workers, batch size or backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from metis_eval.runs import Execution, ScoreConfig, run
+from tests.fixtures.recordings import payloads
+
+
+def _payloads(run_dir: Path) -> dict[str, list]:
+    """Every recording's messages, wall-clock fields removed."""
+    return {path.name: payloads(path) for path in sorted((run_dir / "recordings").glob("*.mcap"))}
+
+
+@pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
+def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent):
+    options = (("steps", 2),) if agent == "metis" else ()
+    config = ScoreConfig(agent=agent, suite="mini", num_scenes=3, traffic="reactive", agent_options=options)
+    layouts = {
+        "in-process, batch 1": Execution(isolate=False, batch_size=1),
+        "1 worker, batch 3": Execution(workers=1, batch_size=3),
+        "2 workers, batch 2": Execution(workers=2, batch_size=2),
+        "repeat of 2 workers, batch 2": Execution(workers=2, batch_size=2),
+    }
+    pytest.importorskip("ray")
+    layouts["ray, 2 actors, batch 1"] = Execution(workers=2, batch_size=1, backend="ray")
+    results = {name: run(config, execution, tmp_path / str(i)) for i, (name, execution) in enumerate(layouts.items())}
+    reference_name, reference = next(iter(results.items()))
+    rows = [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in reference.rows]
+    payload = _payloads(reference.run_dir)
+    assert len(payload) == 3
+    for name, result in results.items():
+        assert [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in result.rows] == rows, name
+        assert _payloads(result.run_dir) == payload, f"{name} vs {reference_name}"

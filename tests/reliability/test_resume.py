@@ -1,0 +1,91 @@
+"""kill -9 at seeded random points and resume: the same scores as an uninterrupted run."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "5", "--batch-size", "1"]
+BOARD = """
+name = "kill test"
+suites = ["mini"]
+modes = ["pseudo", "closed-loop"]
+num_scenes = 3
+[execution]
+workers = 1
+batch_size = 1
+[[entries]]
+name = "CV"
+agent = "constant_velocity"
+[[entries]]
+name = "Human"
+agent = "human"
+"""
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "metis_eval", *args]
+
+
+def _table(run_dir: Path) -> list[tuple]:
+    with sqlite3.connect(run_dir / "results.sqlite") as db:
+        return db.execute(
+            "SELECT config_hash, scene_id, outcome, epdms, pdms, subscores, stages, row_sha256 FROM scenes "
+            "ORDER BY config_hash, scene_id"
+        ).fetchall()
+
+
+def _kill_at(command: list[str], delay: float) -> None:
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    time.sleep(delay)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole")
+    subprocess.run(_cli(*SCORE, "--out", str(out / "score")), check=True, capture_output=True, timeout=600)
+    board = out / "board.toml"
+    board.write_text(BOARD)
+    subprocess.run(
+        _cli("leaderboard", str(board), "--out", str(out / "board")), check=True, capture_output=True, timeout=600
+    )
+    return out
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
+    delay = random.Random(trial).uniform(2.0, 14.0)  # seeded: start-up, mid-scene, between scenes
+    out = tmp_path / "score"
+    _kill_at(_cli(*SCORE, "--out", str(out)), delay)
+    finished = subprocess.run(_cli(*SCORE, "--out", str(out), "--format", "json"), capture_output=True, timeout=600)
+    assert finished.returncode == 0, finished.stderr.decode()[-2000:]
+    rows = _table(out)
+    assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
+    assert len(rows) == 5
+    whole = json.loads(next((uninterrupted / "score").glob("summary-*.json")).read_text())["summary"]
+    assert json.loads(finished.stdout)["epdms"] == whole["epdms"]
+    assert not list((out / "recordings").glob("*.part")), "a resumed run finishes every recording"
+
+
+@pytest.mark.parametrize("trial", range(2))
+def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
+    board = tmp_path / "board.toml"
+    board.write_text(BOARD)
+    out = tmp_path / "board"
+    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), random.Random(100 + trial).uniform(4.0, 25.0))
+    subprocess.run(_cli("leaderboard", str(board), "--out", str(out)), check=True, capture_output=True, timeout=600)
+    for entry in ("CV", "Human"):
+        assert _table(out / entry) == _table(uninterrupted / "board" / entry)
+    assert (out / "leaderboard.md").read_text() == (uninterrupted / "board" / "leaderboard.md").read_text()
