@@ -3,14 +3,18 @@
 Usage: python benchmarks/bench_runs.py [--num 24] [--agent metis] [--batches 1 8 24] [--workers 1 2]
 
 Each configuration scores the same first ``--num`` mini scenes (mini has 24) into a fresh run
-directory, without recordings, in worker processes pinned to one BLAS/torch thread. Times include worker
-start-up (importing torch, loading the checkpoint), as a user of ``metis-eval score`` sees them.
+directory, without recordings, in worker processes pinned to one BLAS/torch thread. Wall times include worker
+start-up (importing torch, loading the checkpoint), as a user of ``metis-eval score`` sees them. That start-up
+is also measured alone (a spawned worker built and ready, the median of three) and the last column rates the
+scenes on the time after it, what a run of many more scenes than mini's 24 converges to.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
+import statistics
 import tempfile
 import time
 
@@ -18,6 +22,27 @@ os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 from metis_eval.runs import Execution, ScoreConfig, run
 from metis_eval.runs.config import parse_option
+from metis_eval.runs.execute import RunIdentity, start_worker
+
+
+def _ready(conn, config: ScoreConfig) -> None:
+    start_worker(RunIdentity(config, "", ""), 1)
+    conn.send("ready")
+
+
+def startup_seconds(config: ScoreConfig) -> float:
+    """Seconds from spawning a worker to its agent and suite being ready (median of three)."""
+    ctx = multiprocessing.get_context("spawn")
+    times = []
+    for _ in range(3):
+        parent, child = ctx.Pipe()
+        start = time.perf_counter()
+        process = ctx.Process(target=_ready, args=(child, config))
+        process.start()
+        parent.recv()
+        times.append(time.perf_counter() - start)
+        process.join()
+    return statistics.median(times)
 
 
 def main() -> None:
@@ -33,11 +58,13 @@ def main() -> None:
     config = ScoreConfig(
         agent=args.agent, suite="mini", mode=args.mode, num_scenes=args.num, record=False, agent_options=options
     )
+    startup = startup_seconds(config)
     print(f"# {args.agent} {dict(options)} on the first {args.num} mini scenes, {args.mode}, no recordings")
-    print("| workers | batch | wall s | scenes/s | vs batch 1, same workers |")
-    print("|---|---|---|---|---|")
+    print(f"# {time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores; worker start-up alone: {startup:.1f} s")
+    print("| workers | batch | wall s | scenes/s | vs batch 1, same workers | scenes/s after start-up | vs batch 1 |")
+    print("|---|---|---|---|---|---|---|")
     for workers in args.workers:
-        base = None
+        base = steady_base = None
         for batch in args.batches:
             with tempfile.TemporaryDirectory() as tmp:
                 start = time.perf_counter()
@@ -45,9 +72,12 @@ def main() -> None:
                 wall = time.perf_counter() - start
             if result.summary["coverage"] < 1.0:
                 raise SystemExit(f"not every scene scored: {result.summary['failed']}")
-            rate = args.num / wall
-            base = base or rate
-            print(f"| {workers} | {batch} | {wall:.1f} | {rate:.2f} | {rate / base:.2f}x |")
+            rate, steady = args.num / wall, args.num / (wall - startup)
+            base, steady_base = base or rate, steady_base or steady
+            print(
+                f"| {workers} | {batch} | {wall:.1f} | {rate:.2f} | {rate / base:.2f}x "
+                f"| {steady:.2f} | {steady / steady_base:.2f}x |"
+            )
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ driver following the logged ego for a 4 s stage (40 ticks); a tick is one scene 
 0.1 s. Three ways, side by side on the same scenes: the highway-env reference drivers
 (tests/scenarios/reference_reactive.py), the array drivers one scene at a time, and the array
 drivers with every busy scene of the batch in one fleet (as closed-loop lockstep runs them).
-Fleet creation (routes, target speeds) is timed separately from ticking.
+NAVSIM's IDM (`navsim-idm`, shapely geometry, agents updated one after another as NAVSIM does) is
+timed on the same scenes and egos for comparison; it is not array-based. Fleet creation (routes,
+target speeds) is timed separately from ticking.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
+from scenarios.navsim_idm import NavsimIdmTraffic
 from scenarios.reactive import ReactiveTraffic, tick_all
 from scenarios.suites import load_suite
 from scenarios.types import AgentType
@@ -49,6 +52,19 @@ def time_reference(scenes) -> float:
         traffic = reference_reactive.ReactiveTraffic(sc, sc.current_index)
         start = time.perf_counter()
         for state in egos(sc)[:TICKS]:
+            traffic.tick(state)
+        total += time.perf_counter() - start
+    return total / (len(scenes) * TICKS)
+
+
+def time_navsim_idm(scenes) -> float:
+    """Seconds per scene tick, NAVSIM's IDM policy (construction excluded)."""
+    total = 0.0
+    for sc in scenes:
+        path = egos(sc)
+        traffic = NavsimIdmTraffic(sc, sc.current_index, path[0])
+        start = time.perf_counter()
+        for state in path[:TICKS]:
             traffic.tick(state)
         total += time.perf_counter() - start
     return total / (len(scenes) * TICKS)
@@ -83,20 +99,22 @@ def main() -> None:
     vehicles = [int((sc.tracks.agent_type == AgentType.VEHICLE).sum()) for sc in scenes]
     time_arrays(scenes, batched=True)  # warm the map tables and numpy
     reference = min(time_reference(scenes) for _ in range(max(1, args.repeats // 2)))
+    navsim = min(time_navsim_idm(scenes) for _ in range(max(1, args.repeats // 2)))
     single = min((time_arrays(scenes, batched=False) for _ in range(args.repeats)), key=lambda r: r[0])
     batched = min((time_arrays(scenes, batched=True) for _ in range(args.repeats)), key=lambda r: r[0])
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
     print(f"machine: {machine}, python {platform.python_version()}, {time.strftime('%Y-%m-%d')}")
     names = ", ".join(sc.id for sc in scenes)
     print(f"scenes: {len(scenes)} ({names}); vehicles per scene {min(vehicles)}-{max(vehicles)}")
-    print(f"{'drivers':44s} {'ms/tick':>8s} {'ticks/s':>8s} {'vs highway-env':>15s}")
+    print(f"{'drivers':48s} {'ms/tick':>8s} {'ticks/s':>8s} {'vs highway-env':>15s}")
     rows = [
         ("highway-env reference, one scene at a time", reference),
         ("array drivers, one scene at a time", single[0]),
         (f"array drivers, {len(scenes)} scenes in one fleet", batched[0]),
+        ("NAVSIM's IDM (navsim-idm), one scene at a time", navsim),
     ]
     for name, seconds in rows:
-        print(f"{name:44s} {seconds * 1e3:8.3f} {1 / seconds:8.0f} {reference / seconds:14.1f}x")
+        print(f"{name:48s} {seconds * 1e3:8.3f} {1 / seconds:8.0f} {reference / seconds:14.1f}x")
     print(f"fleet creation per scene: {single[1] * 1e3:.1f} ms alone, {batched[1] * 1e3:.1f} ms in a batch")
 
 
