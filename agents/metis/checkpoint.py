@@ -1,10 +1,11 @@
 """Checkpoints: ``model.safetensors`` (every tensor) plus ``config.json`` (everything else).
 
 ``config.json`` holds the format tag, the model configuration, the normalisation statistics,
-training metadata, the code version and the weights' sha256. Loading verifies the digest and
-the tensor names and shapes (strict), and refuses pickle-based formats outright: a checkpoint
-can never execute code. Saving writes to temporary files and renames, so an interrupted save
-never leaves a half-written checkpoint behind.
+training metadata, the code version and the weights' sha256. Loading verifies the digest, then
+compares the tensor names, shapes and dtypes of the safetensors header with the model built on
+the meta device (strict) before allocating anything, and refuses pickle-based formats outright:
+a checkpoint can never execute code. Saving writes to temporary files and renames, so an
+interrupted save never leaves a half-written checkpoint behind.
 """
 
 from __future__ import annotations
@@ -29,6 +30,15 @@ from agents.metis.text import BuiltinTextEncoder, T5TextEncoder
 FORMAT = "metis-eval/checkpoint-v1"
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
+SAFETENSORS_DTYPES = {
+    torch.int64: "I64",
+    torch.int32: "I32",
+    torch.int16: "I16",
+    torch.int8: "I8",
+    torch.uint8: "U8",
+    torch.bool: "BOOL",
+}
+"""Header names of the non-floating dtypes a module could hold (none does today)."""
 PICKLE_SUFFIXES = frozenset({".pt", ".pth", ".ckpt", ".pkl", ".pickle", ".bin", ".tar"})
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "default"
 """The shipped tiny checkpoint (``make checkpoint`` rebuilds it)."""
@@ -127,13 +137,20 @@ def read_config(path: str | os.PathLike) -> dict[str, Any]:
 def load_checkpoint(path: str | os.PathLike, *, t5_path: str | os.PathLike | None = None) -> MetisPolicy:
     """Load a checkpoint directory (or its ``config.json``) into an eval-mode :class:`MetisPolicy`.
 
+    The modules are first built on the meta device (shapes and dtypes, no storage) and compared
+    with the safetensors header; real memory is allocated only once every name, shape and dtype
+    matches, so a ``config.json`` that describes a far larger model than its weights fails before
+    allocating it (in about 0.15 s, plus a one-time 0.9 s per process, see :func:`_meta_parts`).
+
     Args:
         path: The checkpoint directory.
         t5_path: Local T5 directory, for checkpoints trained with ``text_encoder = "t5"``.
 
     Raises:
         CheckpointError: Pickles, missing files, malformed JSON, a digest mismatch, or tensors that
-            do not match the configuration; the message names the file and field.
+            do not match the configuration; the message names the file and field (for tensors:
+            the weights file, the first offending tensors with the expected and the found shape,
+            and the missing and unexpected names).
     """
     directory = _resolve(path)
     document = read_config(directory)
@@ -148,42 +165,139 @@ def load_checkpoint(path: str | os.PathLike, *, t5_path: str | os.PathLike | Non
     found = sha256_file(weights)
     if found != expected:
         raise CheckpointError(f"{weights}: sha256: expected {expected}, found {found} (the file changed or is corrupt)")
-    try:
-        tensors = safetensors.torch.load_file(str(weights))
-    except Exception as err:  # SafetensorError is not a ValueError; name the file either way
-        raise CheckpointError(f"{weights}: not a valid safetensors file ({type(err).__name__}: {err})") from None
-    policy = MetisPolicy(
-        config, MetisModel(config), CausalCodec(config), None, stats, document.get("training", {}), found
-    )
-    policy.text = _text_encoder(config, t5_path, source)
-    _load_state(policy, tensors, weights)
+    parts = _meta_parts(config)
+    _check_header(parts, _read_header(weights), weights, source)
+    text = parts["text"] if "text" in parts else _t5_encoder(t5_path, config, source)
+    _materialise(parts, _load_tensors(weights), weights)
+    policy = MetisPolicy(config, parts["mot"], parts["codec"], text, stats, document.get("training", {}), found)
     return policy.eval()
 
 
-def _text_encoder(config: MetisConfig, t5_path, source: str):
-    if config.text_encoder == "builtin":
-        return BuiltinTextEncoder(config)
+def _t5_encoder(t5_path: str | os.PathLike | None, config: MetisConfig, source: str) -> T5TextEncoder:
     if t5_path is None:
         raise CheckpointError(f"{source}: model.text_encoder is 't5': pass t5_path, a local T5 directory")
     return T5TextEncoder(t5_path, config.text_len)
 
 
-def _load_state(policy: MetisPolicy, tensors: dict[str, torch.Tensor], weights: Path) -> None:
-    parts = {"mot": policy.model, "codec": policy.codec}
-    if isinstance(policy.text, BuiltinTextEncoder):
-        parts["text"] = policy.text
-    unknown = sorted({k.split(".", 1)[0] for k in tensors} - set(parts))
-    if unknown:
-        raise CheckpointError(f"{weights}: tensors: expected prefixes {sorted(parts)}, found also {unknown}")
+def _meta_parts(config: MetisConfig) -> dict[str, torch.nn.Module]:
+    """The modules whose tensors the weights file holds, keyed by tensor-name prefix, on the meta device.
+
+    A T5 text encoder has its own weights directory, so only the built-in table is a part. The
+    first meta build in a process costs about 0.9 s more than later ones: the constructors'
+    ``randn``, scalar division and ``normal_`` have only Python meta kernels in torch 2.13, whose
+    first call imports sympy and torch._dynamo.
+    """
+    with torch.device("meta"):
+        parts = {"mot": MetisModel(config), "codec": CausalCodec(config)}
+        if config.text_encoder == "builtin":
+            parts["text"] = BuiltinTextEncoder(config)
+    return parts
+
+
+def _read_header(weights: Path) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Name -> (shape, safetensors dtype) of every tensor in ``weights``, from the header alone."""
+    try:
+        with safetensors.safe_open(str(weights), framework="pt") as f:
+            slices = {name: f.get_slice(name) for name in f.keys()}  # noqa: SIM118 (safe_open is no dict)
+            return {name: (tuple(s.get_shape()), s.get_dtype()) for name, s in slices.items()}
+    except Exception as err:  # SafetensorError is not a ValueError; name the file either way
+        raise CheckpointError(f"{weights}: not a valid safetensors file ({type(err).__name__}: {err})") from None
+
+
+def _load_tensors(weights: Path) -> dict[str, torch.Tensor]:
+    try:
+        return safetensors.torch.load_file(str(weights))
+    except Exception as err:  # SafetensorError is not a ValueError; name the file either way
+        raise CheckpointError(f"{weights}: not a valid safetensors file ({type(err).__name__}: {err})") from None
+
+
+def _check_header(
+    parts: dict[str, torch.nn.Module], header: dict[str, tuple[tuple[int, ...], str]], weights: Path, source: str
+) -> None:
+    """Compare the meta modules' tensors with the file's header, all problems in one message.
+
+    Raises:
+        CheckpointError: Naming ``weights``, the first tensors of the wrong shape or dtype (expected
+            and found), and the first missing and unexpected names, each with its count.
+    """
+    expected = {f"{prefix}.{k}": v for prefix, module in parts.items() for k, v in module.state_dict().items()}
+    common = [name for name in expected if name in header]  # in module order: the first offenders come first
+    shapes = [
+        f"{name}: expected shape {tuple(expected[name].shape)}, found {header[name][0]}"
+        for name in common
+        if tuple(expected[name].shape) != header[name][0]
+    ]
+    dtypes = [
+        f"{name}: expected dtype {expected[name].dtype} (or another floating-point type), found {header[name][1]}"
+        for name in common
+        if not _castable(header[name][1], expected[name].dtype)
+    ]
+    problems = _first(shapes, 3, "of the wrong shape") + _first(dtypes, 3, "of a wrong dtype")
+    missing = [name for name in expected if name not in header]
+    unexpected = sorted(set(header) - set(expected))
+    if missing:
+        problems.append(f"missing tensors {_names(missing)}")
+    if unexpected:
+        prefixes = {name.split(".", 1)[0] for name in unexpected} - set(parts)
+        hint = f" (expected prefixes {sorted(parts)})" if prefixes else ""
+        problems.append(f"unexpected tensors {_names(unexpected)}{hint}")
+    if problems:
+        raise CheckpointError(f"{weights}: tensors do not match the model in {source}: " + "; ".join(problems))
+
+
+def _castable(found: str, expected: torch.dtype) -> bool:
+    """Whether a safetensors dtype loads into a parameter of dtype ``expected``.
+
+    Loading copies into the module's own tensors, so any floating-point file dtype (a bfloat16
+    export, say) is converted as ``Tensor.copy_`` converts it; an integer or boolean tensor in
+    place of a floating-point parameter means the file holds something else.
+    """
+    if expected.is_floating_point:
+        return found.startswith(("F", "BF"))
+    return found == SAFETENSORS_DTYPES.get(expected)
+
+
+def _first(items: list[str], limit: int, what: str) -> list[str]:
+    more = [f"(and {len(items) - limit} more {what})"] if len(items) > limit else []
+    return items[:limit] + more
+
+
+def _names(names: list[str], limit: int = 5) -> str:
+    more = f" (and {len(names) - limit} more)" if len(names) > limit else ""
+    return f"{names[:limit]}{more}"
+
+
+def _materialise(parts: dict[str, torch.nn.Module], tensors: dict[str, torch.Tensor], weights: Path) -> None:
+    """Replace the checked meta modules' tensors with real ones holding ``tensors``.
+
+    Each tensor is a fresh allocation of the module's own shape and dtype, filled by ``copy_``
+    (which converts a bfloat16 or float64 export as loading into a CPU-built module did), then
+    assigned in place of the meta one: the same values, dtype and layout as building on the CPU
+    and loading into it, without the random initialisation that the copy would overwrite.
+    ``Module.to_empty`` would do the same, but its first call in a process imports sympy (0.8 s).
+    """
     for prefix, module in parts.items():
-        state = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
-        own = module.state_dict()
-        missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
-        if missing or extra:
-            raise CheckpointError(f"{weights}: {prefix}: missing tensors {missing[:5]}, unexpected {extra[:5]}")
-        for name, value in state.items():
-            if value.shape != own[name].shape:
-                raise CheckpointError(
-                    f"{weights}: {prefix}.{name}: expected shape {tuple(own[name].shape)}, found {tuple(value.shape)}"
-                )
-        module.load_state_dict(state, strict=True)
+        unsaved = _unsaved(module)
+        if unsaved:  # they would stay on the meta device, and no file fills them
+            raise RuntimeError(f"{prefix}: tensors outside the state_dict {unsaved} cannot be loaded from {weights}")
+        state = {
+            name: _filled(meta, tensors, f"{prefix}.{name}", weights) for name, meta in module.state_dict().items()
+        }
+        module.load_state_dict(state, strict=True, assign=True)
+
+
+def _filled(meta: torch.Tensor, tensors: dict[str, torch.Tensor], name: str, weights: Path) -> torch.Tensor:
+    value = tensors.get(name)
+    if value is None or value.shape != meta.shape:  # only if the file changed after its header was read
+        found = None if value is None else tuple(value.shape)
+        raise CheckpointError(
+            f"{weights}: {name}: expected shape {tuple(meta.shape)}, found {found} (the file changed)"
+        )
+    return torch.empty(meta.shape, dtype=meta.dtype).copy_(value)
+
+
+def _unsaved(module: torch.nn.Module) -> list[str]:
+    """Parameters and buffers that ``state_dict`` leaves out (non-persistent buffers)."""
+    saved = set(module.state_dict())
+    every = [name for name, _ in module.named_parameters()] + [name for name, _ in module.named_buffers()]
+    return sorted(set(every) - saved)

@@ -28,6 +28,18 @@ class RMSNorm(nn.Module):
         return x * torch.rsqrt(x.pow(2).mean(dim=-1, keepdim=True) + self.eps) * self.weight
 
 
+def random_modulation(rows: int, dim: int) -> Tensor:
+    """Wan's adaLN modulation init, ``randn(1, rows, dim) / sqrt(dim)``; uninitialised on the meta device.
+
+    Meta tensors hold no values, and torch's meta kernels for ``randn`` and division are Python
+    references whose first call in a process imports sympy and torch._dynamo (about 2 s), which
+    checking a checkpoint's shapes on the meta device must not pay.
+    """
+    if torch.get_default_device().type == "meta":
+        return torch.empty(1, rows, dim)
+    return torch.randn(1, rows, dim) / math.sqrt(dim)
+
+
 def sinusoidal_embedding(t: Tensor, dim: int) -> Tensor:
     """Wan's timestep embedding: cos then sin, base 10000, computed in float64.
 
@@ -144,7 +156,7 @@ class Block(nn.Module):
         self.cross_attn = CrossAttention(dim, width, num_heads, eps)
         self.norm2 = nn.LayerNorm(dim, eps=eps, elementwise_affine=False)
         self.ffn = nn.Sequential(nn.Linear(dim, ffn), nn.GELU(approximate="tanh"), nn.Linear(ffn, dim))
-        self.modulation = nn.Parameter(torch.randn(1, 6, dim) / math.sqrt(dim))
+        self.modulation = nn.Parameter(random_modulation(6, dim))
 
     def chunks(self, t_mod: Tensor) -> tuple[Tensor, ...]:
         """(shift1, scale1, gate1, shift2, scale2, gate2), each (B, 1, D), from (B, 6, D)."""

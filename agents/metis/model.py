@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from agents.metis.config import MetisConfig
-from agents.metis.layers import Block, rope_angles, sinusoidal_embedding, video_rope_angles
+from agents.metis.layers import Block, random_modulation, rope_angles, sinusoidal_embedding, video_rope_angles
 
 ATTENTION_PATHS = ("blockwise", "masked")
 
@@ -88,7 +88,7 @@ class VideoHead(nn.Module):
         super().__init__()
         self.norm = nn.LayerNorm(dim, eps=eps, elementwise_affine=False)
         self.head = nn.Linear(dim, out)
-        self.modulation = nn.Parameter(torch.randn(1, 2, dim) / math.sqrt(dim))
+        self.modulation = nn.Parameter(random_modulation(2, dim))
 
     def forward(self, x: Tensor, e: Tensor) -> Tensor:
         """Head output (B, S, C_lat * 4) of tokens ``x`` with time embedding ``e`` (B, D)."""
@@ -198,7 +198,8 @@ class MetisModel(nn.Module):
         self.video = VideoExpert(config)
         self.action = ActionExpert(config)
         self.ego_encoder = nn.Linear(config.ego_dim, config.text_dim)
-        self.init_weights()
+        if not self.ego_encoder.weight.is_meta:  # no values to set, and meta normal_ imports torch._dynamo
+            self.init_weights()
 
     def init_weights(self) -> None:
         """Wan's initialisation: Xavier linears, small-normal embeddings, zero output heads."""

@@ -35,8 +35,11 @@ class BuiltinTextEncoder(nn.Module):
         super().__init__()
         self.length = config.text_len
         self.vocab = config.text_vocab
+        shape = (config.text_vocab, config.text_dim)
+        # meta tensors hold no values, and meta randn is a Python kernel that imports sympy and torch._dynamo
+        meta = torch.get_default_device().type == "meta"
         generator = torch.Generator().manual_seed(seed)
-        self.register_buffer("table", torch.randn(config.text_vocab, config.text_dim, generator=generator))
+        self.register_buffer("table", torch.empty(shape) if meta else torch.randn(shape, generator=generator))
 
     def forward(self, texts: Sequence[str]) -> Tensor:
         """(B, text_len, text_dim) tokens of the instructions, zeros where padded."""

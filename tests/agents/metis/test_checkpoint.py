@@ -1,5 +1,6 @@
 """Checkpoints: exact round trip, pickles refused, damage reported with the file and field."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -7,10 +8,14 @@ import pytest
 import safetensors.torch
 import torch
 
-from agents.metis.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from agents.metis.config import preset
+from agents.metis.checkpoint import DEFAULT_CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint, sha256_file
+from agents.metis.codec import CausalCodec
+from agents.metis.config import MetisConfig, preset
+from agents.metis.layers import Block
+from agents.metis.model import MetisModel
 from agents.metis.normalization import NormStats
 from agents.metis.policy import MetisPolicy
+from agents.metis.text import BuiltinTextEncoder
 
 
 def _policy(mask="asymmetric") -> MetisPolicy:
@@ -95,15 +100,114 @@ def test_missing_and_damaged_files_are_named(tmp_path):
         load_checkpoint(directory)
 
 
+def _rewrite_weights(directory, tensors):
+    """Replace the weights and update their digest, so that only the tensors themselves are wrong."""
+    weights = directory / "model.safetensors"
+    safetensors.torch.save_file(tensors, str(weights))
+    document = json.loads((directory / "config.json").read_text())
+    document["weights"]["sha256"] = sha256_file(weights)
+    (directory / "config.json").write_text(json.dumps(document))
+    return weights
+
+
 def test_tensor_shape_mismatch_names_the_tensor(tmp_path):
     directory = save_checkpoint(_policy(), tmp_path / "ckpt")
     tensors = safetensors.torch.load_file(str(directory / "model.safetensors"))
     tensors["mot.action.head.weight"] = torch.zeros(3, 7)
-    safetensors.torch.save_file(tensors, str(directory / "model.safetensors"))
-    document = json.loads((directory / "config.json").read_text())
-    from agents.metis.checkpoint import sha256_file
-
-    document["weights"]["sha256"] = sha256_file(directory / "model.safetensors")
-    (directory / "config.json").write_text(json.dumps(document))
-    with pytest.raises(CheckpointError, match=r"mot.action.head.weight: expected shape \(3, 128\), found \(3, 7\)"):
+    weights = _rewrite_weights(directory, tensors)
+    with pytest.raises(
+        CheckpointError, match=r"mot.action.head.weight: expected shape \(3, 128\), found \(3, 7\)"
+    ) as err:
         load_checkpoint(directory)
+    assert str(err.value).startswith(f"{weights}: ")
+
+
+def test_missing_and_unexpected_tensors_are_named(tmp_path):
+    directory = save_checkpoint(_policy(), tmp_path / "ckpt")
+    tensors = safetensors.torch.load_file(str(directory / "model.safetensors"))
+    del tensors["mot.action.head.bias"]
+    tensors["mot.action.spare.weight"] = torch.zeros(2)
+    tensors["vae.conv.weight"] = torch.zeros(2)
+    weights = _rewrite_weights(directory, tensors)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(directory)
+    message = str(err.value)
+    assert message.startswith(f"{weights}: ") and "missing tensors ['mot.action.head.bias']" in message
+    assert "unexpected tensors ['mot.action.spare.weight', 'vae.conv.weight'] (expected prefixes" in message
+
+
+def test_an_integer_tensor_is_refused_and_a_float64_one_converted(tmp_path):
+    policy = _policy()
+    directory = save_checkpoint(policy, tmp_path / "ckpt")
+    tensors = safetensors.torch.load_file(str(directory / "model.safetensors"))
+    _rewrite_weights(directory, {**tensors, "mot.action.head.bias": torch.zeros(3, dtype=torch.int64)})
+    with pytest.raises(CheckpointError, match=r"mot.action.head.bias: expected dtype torch.float32 .*found I64"):
+        load_checkpoint(directory)
+    # a float64 export loads into the float32 model converted exactly as Tensor.copy_ converts it
+    _rewrite_weights(directory, {k: v.double() for k, v in tensors.items()})
+    loaded = load_checkpoint(directory)
+    assert loaded.dtype == torch.float32
+    assert all(torch.equal(v, policy.model.state_dict()[k]) for k, v in loaded.model.state_dict().items())
+
+
+def test_a_mismatching_config_is_refused_before_any_real_allocation(tmp_path, monkeypatch):
+    directory = save_checkpoint(_policy(), tmp_path / "ckpt")
+    document = json.loads((directory / "config.json").read_text())
+    document["model"]["video_dim"] = 256  # small: before the fix this built the whole model
+    (directory / "config.json").write_text(json.dumps(document))
+    devices = []  # the default device each transformer block was built on: only meta has no storage
+    build = Block.__init__
+    monkeypatch.setattr(
+        Block, "__init__", lambda self, *a: devices.append(torch.get_default_device().type) or build(self, *a)
+    )
+    with pytest.raises(
+        CheckpointError, match=r"mot.video.text_embedding.0.weight: expected shape \(256, 64\), found \(192, 64\)"
+    ):
+        load_checkpoint(directory)
+    assert devices and set(devices) == {"meta"}
+
+
+def test_a_t5_checkpoint_still_asks_for_its_encoder_once_the_shapes_match(tmp_path):
+    policy = _policy()
+    policy.config, policy.text = dataclasses.replace(policy.config, text_encoder="t5"), None
+    directory = save_checkpoint(policy, tmp_path / "ckpt")
+    with pytest.raises(CheckpointError, match="pass t5_path"):
+        load_checkpoint(directory)
+
+
+def _load_as_before(directory) -> MetisPolicy:
+    """What load_checkpoint did before meta-device checking: build on the CPU, then copy in."""
+    document = json.loads((directory / "config.json").read_text())
+    config = MetisConfig.from_dict(document["model"])
+    stats = NormStats.from_dict(document["normalization"], "test", config.latent_channels)
+    tensors = safetensors.torch.load_file(str(directory / "model.safetensors"))
+    policy = MetisPolicy(config, MetisModel(config), CausalCodec(config), BuiltinTextEncoder(config), stats)
+    for prefix, module in (("mot", policy.model), ("codec", policy.codec), ("text", policy.text)):
+        module.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+    return policy.eval()
+
+
+def test_the_shipped_checkpoint_loads_exactly_as_before():
+    before, now = _load_as_before(DEFAULT_CHECKPOINT), load_checkpoint(DEFAULT_CHECKPOINT)
+    for old, new in ((before.model, now.model), (before.codec, now.codec), (before.text, now.text)):
+        a, b = (
+            dict(old.named_parameters()) | dict(old.named_buffers()),
+            dict(new.named_parameters()) | dict(new.named_buffers()),
+        )
+        assert a.keys() == b.keys()
+        for name in a:
+            assert torch.equal(a[name], b[name]) and a[name].stride() == b[name].stride(), name
+            assert b[name].device.type == "cpu" and a[name].requires_grad == b[name].requires_grad, name
+    images = np.random.default_rng(1).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    generator = torch.Generator().manual_seed(1)
+    noise = torch.randn(2, 2, 8, 3, generator=generator)
+    video = torch.randn(now.video_noise_shape(4), generator=generator)
+
+    def outputs(p):
+        current = p.encode_current(images)
+        ctx = p.context(np.ones((2, 2)), np.zeros((2, 2)), np.array([0, 3]), ["Keep lane.", "Turn left."])
+        plan = p.plan(current, ctx, noise, 2, with_video=True, video_noise=video)
+        return plan.poses, plan.future.numpy(), p.decode(current.repeat_interleave(2, 0), plan.future)
+
+    for old, new in zip(outputs(before), outputs(now), strict=True):
+        assert np.array_equal(old, new)
