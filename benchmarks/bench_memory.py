@@ -1,10 +1,14 @@
-"""Bounded memory: peak RSS of a ``metis-eval score`` run (driver plus workers) for 50 and 500 scenes.
+"""Bounded memory: peak summed RSS and Pss of a ``metis-eval score`` run (driver plus workers).
 
 Usage: python benchmarks/bench_memory.py [--suite navtest] [--agent constant_velocity] [--counts 50 500]
+                                          [--workers 2]
 
-Runs the real CLI in a subprocess (recordings on, 2 workers) and samples the resident memory of
-its whole process tree from /proc every 0.25 s. Flat memory means the peak does not grow with
-the number of scenes: rows and recordings stream to disk as scenes finish.
+Runs the real CLI in a subprocess (recordings on) and samples its whole process tree from
+/proc/PID/smaps_rollup every 0.25 s. Two tree figures, because they answer different questions:
+summed RSS counts a page shared by the driver and its workers (libraries, interpreter) once per
+process, so it overstates the run; summed Pss splits each shared page between its processes, so
+it is what the run holds. Flat memory means the peaks do not grow with the number of scenes:
+rows and recordings stream to disk as scenes finish.
 """
 
 from __future__ import annotations
@@ -14,39 +18,26 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-
-def _children(pid: int) -> list[int]:
-    try:
-        tasks = Path(f"/proc/{pid}/task").iterdir()
-        out = []
-        for task in tasks:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        return out
-    except (FileNotFoundError, ProcessLookupError):
-        return []
+# Run as a script, this directory is on sys.path; the measuring code lives beside it so a test
+# can import it as ``benchmarks.memory``.
+from memory import Peaks, report_header, report_row, watch
 
 
-def _rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except (FileNotFoundError, ProcessLookupError):
-        pass
-    return 0.0
+def score_command(args: argparse.Namespace, count: int, out: str) -> list[str]:
+    """The ``metis-eval score`` command line for one run of ``count`` scenes."""
+    command = [sys.executable, "-m", "metis_eval", "score", "--agent", args.agent, "--suite", args.suite]
+    return command + ["--mode", args.mode, "--num-scenes", str(count), "--workers", str(args.workers), "--out", out]
 
 
-def tree_rss(pid: int) -> tuple[float, float]:
-    """(sum over the tree, the driver alone) in MB."""
-    pids, stack = [], [pid]
-    while stack:
-        p = stack.pop()
-        pids.append(p)
-        stack += _children(p)
-    return sum(_rss_mb(p) for p in pids), _rss_mb(pid)
+def measure(command: list[str]) -> Peaks:
+    """Run ``command`` and return the peaks of its process tree; exits if the run fails."""
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    peaks = watch(proc)
+    if proc.returncode != 0:
+        raise SystemExit(f"score failed with exit code {proc.returncode}")
+    return peaks
 
 
 def main() -> None:
@@ -55,26 +46,16 @@ def main() -> None:
     parser.add_argument("--agent", default="constant_velocity")
     parser.add_argument("--counts", type=int, nargs="+", default=[50, 500])
     parser.add_argument("--mode", default="closed-loop")
+    parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    print(f"# {args.agent} on {args.suite}, {args.mode}, 2 workers, batch 8, recordings on")
-    print("| scenes | wall s | peak RSS, whole tree (MB) | peak RSS, driver (MB) | recordings MB |")
-    print("|---|---|---|---|---|")
+    print(f"# {args.agent} on {args.suite}, {args.mode}, {args.workers} workers, batch 8, recordings on")
+    print("# RSS: shared pages counted in every process; Pss: shared pages split between them. MB = 2**20 B")
+    print(report_header())
     for count in args.counts:
         with tempfile.TemporaryDirectory() as out:
-            command = [sys.executable, "-m", "metis_eval", "score", "--agent", args.agent, "--suite", args.suite]
-            command += ["--mode", args.mode, "--num-scenes", str(count), "--workers", "2", "--out", out]
-            start = time.perf_counter()
-            proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            peak_tree = peak_driver = 0.0
-            while proc.poll() is None:
-                total, driver = tree_rss(proc.pid)
-                peak_tree, peak_driver = max(peak_tree, total), max(peak_driver, driver)
-                time.sleep(0.25)
-            wall = time.perf_counter() - start
-            if proc.returncode != 0:
-                raise SystemExit(f"score failed with exit code {proc.returncode}")
+            peaks = measure(score_command(args, count, out))
             size = sum(p.stat().st_size for p in Path(out, "recordings").glob("*.mcap")) / 1e6
-        print(f"| {count} | {wall:.0f} | {peak_tree:.0f} | {peak_driver:.0f} | {size:.0f} |")
+        print(report_row(count, args.workers, peaks, size), flush=True)
 
 
 if __name__ == "__main__":
