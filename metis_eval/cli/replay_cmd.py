@@ -11,12 +11,12 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
+from rich.text import Text
 
+from metis_eval.cli.errors import check_out_file, console, fail
 from metis_eval.recording import Recording, read_recording, rescore, step_scores
 from metis_eval.rollout import HEADLINE
 from scenarios.mcap_util import McapFileError
-
-console = Console(stderr=True, soft_wrap=True)
 
 
 def replay(
@@ -41,11 +41,9 @@ def replay(
     """Print a recording's scene, agent, outcome and scores; optionally re-score and render it."""
     if format not in ("table", "json"):
         raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
-    try:
-        recording = read_recording(file, strict=not tolerant, images=render is not None)
-    except McapFileError as err:
-        console.print(f"[red]error:[/] {err}")
-        raise typer.Exit(2) from None
+    if render is not None:
+        check_out_file(render, f"--render {render}")  # before reading: a bad target fails at once
+    recording = _read(file, tolerant, images=render is not None)
     summary = summarize(recording)
     code = 0
     if rescore_:
@@ -60,8 +58,7 @@ def replay(
         try:
             summary["step_scores"] = step_scores(recording)
         except ValueError as err:
-            console.print(f"[red]error:[/] {err}")
-            raise typer.Exit(2) from None
+            fail(str(err))
     if render is not None:
         _render(recording, render)
         summary["render"] = str(render)
@@ -70,6 +67,18 @@ def replay(
     else:
         _print(summary)
     raise typer.Exit(code)
+
+
+def _read(file: Path, tolerant: bool, images: bool) -> Recording:
+    """Read the recording; a directory, an unreadable or a damaged file is a one-line error."""
+    if file.is_dir():
+        fail(f"{file}: expected a recording file (.mcap), found a directory")
+    try:
+        return read_recording(file, strict=not tolerant, images=images)
+    except McapFileError as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"{file}: expected a readable recording file, but reading it failed ({err.strerror or err})")
 
 
 def summarize(recording: Recording) -> dict[str, Any]:
@@ -101,18 +110,41 @@ def summarize(recording: Recording) -> dict[str, Any]:
 
 
 def _print(summary: dict[str, Any]) -> None:
+    """The summary as text; every value from the recording is printed as text, never as markup."""
     out = Console(width=None if sys.stdout.isatty() else 140)
-    status = "complete" if summary["complete"] else f"[yellow]truncated, {summary['lost_bytes']} bytes lost[/]"
-    out.print(
-        f"[bold]{summary['scene_id']}[/] ({summary['scenario_type']}, suite {summary['suite'] or '?'}) "
-        f"{summary['mode']}, {summary['traffic']} traffic: agent [bold]{summary['agent']}[/]; "
-        f"{summary['plans']} plans, {summary['camera_frames']} camera frames; {status}"
+    status = (
+        Text("complete") if summary["complete"] else Text(f"truncated, {summary['lost_bytes']} bytes lost", "yellow")
     )
-    outcome = summary["outcome"]
-    line = f"outcome: {outcome}"
+    out.print(
+        Text.assemble(
+            (str(summary["scene_id"]), "bold"),
+            f" ({summary['scenario_type']}, suite {summary['suite'] or '?'}) "
+            f"{summary['mode']}, {summary['traffic']} traffic: agent ",
+            (str(summary["agent"]), "bold"),
+            f"; {summary['plans']} plans, {summary['camera_frames']} camera frames; ",
+            status,
+        )
+    )
+    line = Text(f"outcome: {summary['outcome']}")
     if summary["epdms"] is not None:
-        line += f"   EPDMS {100 * summary['epdms']:.1f}   PDMS {100 * summary['pdms']:.1f}"
-    out.print(line + (f"   [red]{summary['error']}[/]" if summary["error"] else ""))
+        line.append(f"   EPDMS {100 * summary['epdms']:.1f}   PDMS {100 * summary['pdms']:.1f}")
+    if summary["error"]:
+        line.append(f"   {summary['error']}", "red")
+    out.print(line)
+    _print_tables(out, summary)
+    if "rescore" in summary:
+        found = summary["rescore"]
+        if found["ok"]:
+            out.print(Text(f"rescore: all {found['checked']} recorded values reproduced exactly", "green"))
+        else:
+            first = found["differences"][0]
+            out.print(Text(f"rescore: {len(found['differences'])} difference(s); first: {first}", "red"))
+    if "render" in summary:
+        out.print(Text(f"wrote {summary['render']}"))
+
+
+def _print_tables(out: Console, summary: dict[str, Any]) -> None:
+    """The per-stage scores and (``--step-scores``) the one-shot score of every plan."""
     if summary["stages"]:
         table = Table("stage", "EPDMS", "PDMS", *HEADLINE)
         for s in summary["stages"]:
@@ -125,14 +157,6 @@ def _print(summary: dict[str, Any]) -> None:
             cells = [f"{100 * row['subscores'][k]:.1f}" if k in row["subscores"] else "-" for k in HEADLINE]
             table.add_row(str(row["stage"]), str(row["step"]), f"{100 * row['epdms']:.1f}", *cells)
         out.print(table)
-    if "rescore" in summary:
-        found = summary["rescore"]
-        if found["ok"]:
-            out.print(f"[green]rescore: all {found['checked']} recorded values reproduced exactly[/]")
-        else:
-            out.print(f"[red]rescore: {len(found['differences'])} difference(s); first: {found['differences'][0]}[/]")
-    if "render" in summary:
-        out.print(f"wrote {summary['render']}")
 
 
 def _render(recording: Recording, path: Path) -> None:
@@ -144,5 +168,6 @@ def _render(recording: Recording, path: Path) -> None:
         try:
             render(recording, path, progress=lambda done, total: bar.update(task, completed=done, total=total))
         except ValueError as err:
-            console.print(f"[red]error:[/] {err}")
-            raise typer.Exit(2) from None
+            fail(str(err))
+        except OSError as err:  # the folder was checked; this is a failure while writing (disk full, ...)
+            fail(f"--render {path}: writing failed ({err.strerror or err})")

@@ -8,14 +8,21 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
+from metis_eval.cli.errors import console, fail, message_of
 from scenarios import suites
 from scenarios.mcap_util import McapFileError
 
 app = typer.Typer(help="Generate, list and inspect scenario suites.", no_args_is_help=True)
-console = Console(stderr=True, soft_wrap=True)
+
+
+def _cells(*values: object) -> list[Text]:
+    """Table cells from data (names, ids, descriptions): plain text, never parsed as markup."""
+    return [Text(str(v)) for v in values]
 
 
 @app.command()
@@ -42,15 +49,17 @@ def generate(
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console) as bar:
-        task = bar.add_task(f"generating {suite}", total=total)
+        task = bar.add_task(escape(f"generating {suite}"), total=total)
         manifest = suites.generate_suite(
             suite, num_scenes=total, seed=seed, out=out, workers=workers, progress=lambda record: bar.advance(task)
         )
     data = json.loads(manifest.read_text())
     console.print(
-        f"[green]wrote {data['num_scenes']} scenes[/] to {manifest.parent} "
-        f"({sum(r['bytes'] for r in data['scenes']) / 1e6:.1f} MB); "
-        f"{data['rejected_attempts']} attempts failed their self-checks and were regenerated with the next seed"
+        Text.assemble(
+            (f"wrote {data['num_scenes']} scenes", "green"),
+            f" to {manifest.parent} ({sum(r['bytes'] for r in data['scenes']) / 1e6:.1f} MB); "
+            f"{data['rejected_attempts']} attempts failed their self-checks and were regenerated with the next seed",
+        )
     )
 
 
@@ -94,22 +103,21 @@ def cache(
     try:
         loaded = suites.load_suite(suite, root)
     except (FileNotFoundError, KeyError, ValueError) as err:
-        console.print(f"[red]error:[/] {err.args[0] if isinstance(err, KeyError) else err}")
-        raise typer.Exit(2) from None
+        fail(message_of(err))
     args = (suite, str(root) if root else None, protocol or default_protocol, traffic or default_traffic, lqr)
     ids = loaded.scene_ids
     chunks = [ids[i : i + 8] for i in range(0, len(ids), 8)]
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     entries = 0
     with Progress(*columns, console=console) as bar:
-        task = bar.add_task(f"references for {suite}", total=len(ids))
+        task = bar.add_task(escape(f"references for {suite}"), total=len(ids))
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
             futures = {pool.submit(_warm_chunk, args[0], args[1], chunk, *args[2:]): len(chunk) for chunk in chunks}
             for done in concurrent.futures.as_completed(futures):
                 entries += done.result()
                 bar.advance(task, futures[done])
-    console.print(f"[green]{entries} references ready[/] for {len(ids)} scenes in {cache_root()}")
+    console.print(Text.assemble((f"{entries} references ready", "green"), f" for {len(ids)} scenes in {cache_root()}"))
 
 
 @app.command("list")
@@ -130,7 +138,7 @@ def list_(
         for row in rows:
             available = "yes" if row["available"] else "no"
             table.add_row(
-                row["suite"], str(row["num_scenes"]), available, row["protocol"], row["traffic"], row["description"]
+                *_cells(row["suite"], row["num_scenes"], available, row["protocol"], row["traffic"], row["description"])
             )
         Console().print(table)
         return
@@ -143,15 +151,12 @@ def list_(
     if format == "json":
         typer.echo(json.dumps(scenes, indent=1))
         return
-    table = Table("id", "type", "family", "agents", "variants", "hash", title=f"{suite} ({len(scenes)} scenes)")
+    title = Text(f"{suite} ({len(scenes)} scenes)")
+    table = Table("id", "type", "family", "agents", "variants", "hash", title=title)
     for row in scenes:
         table.add_row(
-            row["id"],
-            row["type"],
-            row["family"],
-            str(row["num_agents"]),
-            str(row["num_variants"]),
-            row["content_hash"][:12],
+            *_cells(row["id"], row["type"], row["family"], row["num_agents"], row["num_variants"]),
+            Text(row["content_hash"][:12]),
         )
     Console().print(table)
 
@@ -175,8 +180,7 @@ def _load(suite: str, root: Path | None) -> suites.Suite:
     except KeyError as err:
         raise typer.BadParameter(str(err.args[0]), param_hint="--suite") from None
     except (FileNotFoundError, ValueError) as err:
-        console.print(f"[red]error:[/] {err}")
-        raise typer.Exit(2) from None
+        fail(str(err))
 
 
 @app.command()
@@ -198,20 +202,19 @@ def show(
             suite, _ = suites.find_scene(scene_id, root)
             scenario = suite.load(scene_id)
     except (KeyError, FileNotFoundError, ValueError, McapFileError) as err:
-        console.print(f"[red]error:[/] {err.args[0] if isinstance(err, KeyError) else err}")
-        raise typer.Exit(2) from None
+        fail(message_of(err))
     summary = scene_summary(scenario)
     if format == "json":
         typer.echo(json.dumps(summary, indent=1))
     else:
-        table = Table("field", "value", title=scenario.id, show_header=False)
+        table = Table("field", "value", title=Text(str(scenario.id)), show_header=False)
         for key, value in summary.items():
-            table.add_row(key, str(value))
+            table.add_row(*_cells(key, value))
         Console().print(table)
     if png is not None:
         from scenarios.plotting import plot_scenario
 
-        console.print(f"wrote {plot_scenario(scenario, png)}")
+        console.print(Text(f"wrote {plot_scenario(scenario, png)}"))
 
 
 def scene_summary(scenario) -> dict:

@@ -10,13 +10,14 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
+from metis_eval.cli.errors import build_error, check_out_dir, console, fail, harness_failure, message_of
 from metis_eval.rollout import HEADLINE
 from metis_eval.runs.config import Execution, ScoreConfig, default_run_dir, parse_option
-
-console = Console(stderr=True, soft_wrap=True)
 
 
 def _stdout() -> Console:
@@ -38,6 +39,13 @@ ProtocolOption = Annotated[
     typer.Option(
         help="Pseudo mode: one-stage (navtest's) or two-stage (navhard's); default: the suite's. "
         "Closed loop always drives two stages."
+    ),
+]
+RetryFailedOption = Annotated[
+    bool,
+    typer.Option(
+        help="On resume, rerun every failed scene (agent_error and unchanged data_error too); "
+        "sim_error, timeout and repaired data_error scenes are always rerun."
     ),
 ]
 StepScoresOption = Annotated[
@@ -66,39 +74,91 @@ def score(
     threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
     root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,
     format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    retry_failed: RetryFailedOption = False,
 ) -> None:
     """Score an agent on every scene of a suite; rerun the same command to resume."""
     if format not in ("table", "json"):
         raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
+    config, execution = _configs(
+        {
+            "agent": agent,
+            "suite": suite,
+            "mode": mode,
+            "traffic": traffic,
+            "protocol": protocol,
+            "lqr": lqr,
+            "checkpoint": str(checkpoint) if checkpoint is not None else None,
+            "agent_options": _agent_options(agent_option),
+            "root": str(root) if root is not None else None,
+            "num_scenes": num_scenes,
+            "record": record,
+            "step_scores": step_scores,
+            "step_timeout": step_timeout,
+        },
+        {"workers": workers, "batch_size": batch_size, "backend": backend, "address": address, "threads": threads},
+    )
+    run_dir = out or default_run_dir(config)
+    check_out_dir(run_dir, f"--out {run_dir}" if out is not None else f"the run directory {run_dir} (--out)")
+    result = execute(config, execution, run_dir, build_agent(config, execution.threads), retry_failed)
+    report(result, config, format, f"{agent} on {suite} ({config.label})")
+
+
+def _configs(config: dict[str, Any], execution: dict[str, Any]) -> tuple[ScoreConfig, Execution]:
+    """The run's config and execution from the command's options (a bad value is a usage error)."""
     try:
-        options = tuple(sorted(parse_option(o) for o in agent_option or ()))
-        config = ScoreConfig(
-            agent=agent,
-            suite=suite,
-            mode=mode,
-            traffic=traffic,
-            protocol=protocol,
-            lqr=lqr,
-            checkpoint=str(checkpoint) if checkpoint is not None else None,
-            agent_options=options,
-            root=str(root) if root is not None else None,
-            num_scenes=num_scenes,
-            record=record,
-            step_scores=step_scores,
-            step_timeout=step_timeout,
-        )
-        execution = Execution(workers=workers, batch_size=batch_size, backend=backend, address=address, threads=threads)
+        return ScoreConfig(**config), Execution(**execution)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
-    result = execute(config, execution, out or default_run_dir(config))
+
+
+def report(result, config: ScoreConfig, format: str, title: str) -> None:
+    """Print the run's summary (table or JSON), then exit: 1 if every scene was the harness's failure.
+
+    Raises:
+        typer.Exit: Always; code 0, or 1 with one line naming the cause.
+    """
     if format == "json":
         typer.echo(json.dumps(headline(result.summary, result, config), indent=1))
     else:
-        print_summary(result.summary, f"{agent} on {suite} ({config.label})", result)
+        print_summary(result.summary, title, result)
+    cause = harness_failure(result.summary)
+    if cause is not None:
+        fail(cause, code=1)  # after the outputs: the rows and the summary say which scenes were lost
     raise typer.Exit(0)
 
 
-def execute(config: ScoreConfig, execution: Execution, run_dir: Path):
+def _agent_options(texts: list[str] | None) -> tuple[tuple[str, Any], ...]:
+    """``-o KEY=VALUE`` options, parsed and sorted; a malformed one is a one-line error."""
+    options = []
+    for text in texts or ():
+        try:
+            options.append(parse_option(text))
+        except ValueError:
+            fail(f"--agent-option {text}: expected KEY=VALUE with a non-empty KEY")
+    return tuple(sorted(options))
+
+
+def build_agent(config: ScoreConfig, threads: int):
+    """The run's agent, built before any scene so a bad option or checkpoint is a one-line error.
+
+    ``run`` would build it too; building it here lets a constructor's ``TypeError`` be read as
+    what it is (an option or checkpoint the agent does not take) without mistaking a
+    ``TypeError`` from deep inside a run for one.
+    """
+    from metis_eval.runs.execute import make_pinned
+
+    def where(key: str) -> str:
+        if key == "checkpoint" and config.checkpoint is not None:
+            return f"--checkpoint {config.checkpoint}"
+        return f"--agent-option {key}={dict(config.agent_options)[key]}"
+
+    try:
+        return make_pinned(config, threads)
+    except (TypeError, ValueError, KeyError, OSError, RuntimeError) as err:
+        fail(build_error(err, config, where))
+
+
+def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None, retry_failed: bool = False):
     """Run with a progress bar (scenes/s and ETA); errors before the first scene exit with code 2."""
     from metis_eval.runs.execute import run
 
@@ -112,7 +172,8 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path):
     )
     start = time.perf_counter()
     with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
-        task = bar.add_task(f"{config.agent} {config.suite} {config.mode}", total=None, rate="")
+        # the description is rendered as markup: an agent path may hold brackets
+        task = bar.add_task(escape(f"{config.agent} {config.suite} {config.mode}"), total=None, rate="")
         first: list[int] = []
 
         def progress(done: int, total: int) -> None:
@@ -122,13 +183,14 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path):
             bar.update(task, completed=done, total=total, rate=f"{rate:.2f} scenes/s")
 
         try:
-            result = run(config, execution, run_dir, progress=progress)
-        except (ValueError, KeyError, FileNotFoundError, RuntimeError) as err:
-            console.print(f"[red]error:[/] {err}")
-            raise typer.Exit(2) from None
+            result = run(config, execution, run_dir, progress=progress, agent=agent, retry_failed=retry_failed)
+        except (ValueError, KeyError, OSError, RuntimeError) as err:
+            fail(message_of(err))
     if result.skipped:
-        console.print(f"resumed: {result.skipped} scenes were already in {run_dir}")
-    console.print(f"rows and recordings in {run_dir}")
+        console.print(Text(f"resumed: {result.skipped} scenes were already in {run_dir}"))
+    if result.retried:
+        console.print(Text(f"retried: {result.retried} scenes that had failed"))
+    console.print(Text(f"rows and recordings in {run_dir}"))
     return result
 
 
@@ -141,6 +203,7 @@ def headline(summary: dict[str, Any], result=None, config: ScoreConfig | None = 
     out |= {k: summary[k] for k in ("stages", "by_type", "failed")}
     if result is not None:
         out |= {"run_dir": str(result.run_dir), "config_hash": result.config_hash, "resumed_scenes": result.skipped}
+        out["retried_scenes"] = result.retried
     return out
 
 
@@ -149,22 +212,22 @@ def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
     out = _stdout()
     pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
     coverage = f"{round(summary['coverage'] * summary['num_scenes'])}/{summary['num_scenes']}"
-    table = Table("EPDMS", "PDMS", "coverage", *[k.upper() for k in HEADLINE], title=title)
+    table = Table("EPDMS", "PDMS", "coverage", *[k.upper() for k in HEADLINE], title=Text(title))
     table.add_row(
         pct(summary["epdms"]), pct(summary["pdms"]), coverage, *[pct(summary["subscores"][k]) for k in HEADLINE]
     )
     out.print(table)
     stages = Table("stage", "EPDMS (scored scenes)", title="per stage")
     for stage, value in summary["stages"].items():
-        stages.add_row(stage, pct(value))
+        stages.add_row(Text(stage), pct(value))
     types = Table("scenario type", "scenes", "EPDMS", title="per scenario type")
     for kind, row in summary["by_type"].items():
-        types.add_row(kind, str(row["num_scenes"]), pct(row["epdms"]))
+        types.add_row(Text(kind), str(row["num_scenes"]), pct(row["epdms"]))
     out.print(stages, types)
     outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items() if v)
     out.print(f"outcomes: {outcomes}   (a scene that did not score counts as 0)")
-    for row in summary["failed"]:
-        out.print(f"  [red]{row['outcome']}[/] {row['scene_id']}: {row['error']}")
+    for row in summary["failed"]:  # scene ids and error messages are data: never parsed as markup
+        out.print(Text.assemble("  ", (row["outcome"], "red"), f" {row['scene_id']}: {row['error']}"))
 
 
 def verify(
@@ -176,18 +239,16 @@ def verify(
     from metis_eval.runs.verify import verify_run
 
     if not (run_dir / "results.sqlite").exists():
-        console.print(f"[red]error:[/] {run_dir}: no results.sqlite (not a run directory)")
-        raise typer.Exit(2)
+        fail(f"{run_dir}: no results.sqlite (not a run directory)")
     report = verify_run(run_dir, rescore=rescore)
     if format == "json":
         typer.echo(json.dumps(report, indent=1))
     else:
         out = _stdout()
         for run in report["runs"]:
-            state = "[green]ok[/]" if run["ok"] else "[red]FAILED[/]"
-            out.print(
-                f"{state} {run['config_hash'][:12]} {run['agent']} {run['suite']} {run['mode']}: {run['checked']}"
-            )
+            state = ("ok", "green") if run["ok"] else ("FAILED", "red")
+            facts = f" {run['config_hash'][:12]} {run['agent']} {run['suite']} {run['mode']}: {run['checked']}"
+            out.print(Text.assemble(state, facts))
             for problem in run["problems"]:
-                out.print(f"  [red]{problem}[/]")
+                out.print(Text(f"  {problem}", style="red"))
     raise typer.Exit(0 if report["ok"] else 1)

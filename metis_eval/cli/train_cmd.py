@@ -8,9 +8,12 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.text import Text
 
-from metis_eval.cli.scenarios_cmd import _load, console
+from metis_eval.cli.errors import console
+from metis_eval.cli.scenarios_cmd import _load
 
 
 def train(
@@ -66,11 +69,15 @@ def train(
     with _bar() as bar:
         on_progress = _progress_reporter(bar)
         policy = run_training(data, config, options, out, resume=resume, on_progress=on_progress, metadata=metadata)
-    meta = policy.metadata
-    console.print(
-        f"[green]saved[/] {out} in {meta['wall_time_s']:.0f} s: loss {meta['final_loss']:.4f} "
-        f"(action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
+    _print_saved(out, policy.metadata)
+
+
+def _print_saved(out: Path, meta: dict) -> None:
+    """The final line: where the checkpoint went and its losses (the path printed as text, not markup)."""
+    losses = (
+        f"loss {meta['final_loss']:.4f} (action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
     )
+    console.print(Text.assemble(("saved", "green"), f" {out} in {meta['wall_time_s']:.0f} s: {losses}"))
 
 
 def _progress_reporter(bar: Progress):
@@ -114,12 +121,12 @@ def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int):
     loaded = _load(suite, root)
     count = min(num_scenes or len(loaded.scene_ids), len(loaded.scene_ids))
     with _bar() as bar:
-        task = bar.add_task(f"rendering {suite} clips", total=count, info="")
+        task = bar.add_task(escape(f"rendering {suite} clips"), total=count, info="")
         data, key = load_or_build(
             loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
         )
         bar.update(task, completed=count)
-    console.print(f"{len(data)} samples from {count} scenes (cache key {key})")
+    console.print(Text(f"{len(data)} samples from {count} scenes (cache key {key})"))
     return data, key
 
 

@@ -9,6 +9,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from metis_eval.recording.recorder import safe_name
 from metis_eval.runs.config import Execution, ScoreConfig
 
 _TOP = {
@@ -86,6 +87,10 @@ class Leaderboard:
     entries: tuple[Entry, ...]
     execution: Execution
 
+    def entry_dir(self, entry_name: str) -> Path:
+        """An entry's run directory (its name sanitised, so it cannot leave ``out``)."""
+        return self.out / safe_name(entry_name)
+
     def cells(self) -> list[tuple[Entry, str, str, ScoreConfig]]:
         """(entry, suite, mode, config) for every cell, entries first."""
         out = []
@@ -142,8 +147,60 @@ def _entry(path: Path, index: int, data: Any) -> Entry:
     return Entry(name, agent, checkpoint, tuple(sorted(options.items())), note, step_scores)
 
 
-def load_leaderboard(path: str | os.PathLike) -> Leaderboard:
+def _folder_key(name: str) -> str:
+    """What decides whether two entries share a folder: the sanitised name, case folded.
+
+    Case folded because the output may live on a case-insensitive filesystem (macOS and Windows
+    by default, or a copy synced there), where ``Metis`` and ``metis`` are one folder; refusing
+    the pair everywhere keeps a config valid or invalid the same on every machine.
+    """
+    return safe_name(name).lower()  # safe_name leaves ASCII only, where lower() is casefold()
+
+
+def _check_folders(path: Path, out: Path, entries: tuple[Entry, ...]) -> None:
+    """Refuse entries whose names sanitise to one folder (the second would overwrite the first's runs)."""
+    seen: dict[str, Entry] = {}
+    for entry in entries:
+        first = seen.setdefault(_folder_key(entry.name), entry)
+        if first is entry:
+            continue
+        folder, other = out / safe_name(first.name), out / safe_name(entry.name)
+        where = f"the folder {folder}" if folder == other else f"one folder, {folder} = {other} where case is ignored"
+        raise LeaderboardConfigError(
+            f"{path}: entries: {first.name!r} and {entry.name!r} would share {where} (a name becomes a folder "
+            "name with every character but A-Z a-z 0-9 . _ - replaced by '_'); rename one of them"
+        )
+
+
+def _out(path: Path, data: dict[str, Any], out: str | os.PathLike | None) -> Path:
+    """The output directory: ``out`` if given, else the config's, else ``runs/leaderboards/<stem>``."""
+    if out is not None:
+        return Path(out)
+    if "out" in data:
+        return Path(_typed(path, "out", data["out"], str, "a path string"))
+    return Path("runs") / "leaderboards" / path.stem
+
+
+def _entries(path: Path, data: dict[str, Any], out: Path) -> tuple[Entry, ...]:
+    """The ``[[entries]]`` tables, with unique names that name distinct folders."""
+    entries = data.get("entries")
+    if not isinstance(entries, list) or not entries:
+        raise LeaderboardConfigError(f"{path}: entries: expected at least one [[entries]] table, found {entries!r}")
+    parsed = tuple(_entry(path, i, e) for i, e in enumerate(entries))
+    names = [e.name for e in parsed]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise LeaderboardConfigError(f"{path}: entries: names must be unique, found {duplicates} more than once")
+    _check_folders(path, out, parsed)
+    return parsed
+
+
+def load_leaderboard(path: str | os.PathLike, out: str | os.PathLike | None = None) -> Leaderboard:
     """Read and check a leaderboard TOML file.
+
+    Args:
+        path: The TOML file.
+        out: Output directory replacing the config's ``out`` (the command line's ``--out``).
 
     Raises:
         LeaderboardConfigError: Naming the file, the field, what was expected and what was found.
@@ -156,14 +213,8 @@ def load_leaderboard(path: str | os.PathLike) -> Leaderboard:
     except tomllib.TOMLDecodeError as err:
         raise LeaderboardConfigError(f"{path}: not valid TOML ({err})") from None
     _unknown(path, "top level", set(data), _TOP)
-    entries = data.get("entries")
-    if not isinstance(entries, list) or not entries:
-        raise LeaderboardConfigError(f"{path}: entries: expected at least one [[entries]] table, found {entries!r}")
-    parsed = tuple(_entry(path, i, e) for i, e in enumerate(entries))
-    names = [e.name for e in parsed]
-    duplicates = sorted({n for n in names if names.count(n) > 1})
-    if duplicates:
-        raise LeaderboardConfigError(f"{path}: entries: names must be unique, found {duplicates} more than once")
+    out = _out(path, data, out)
+    parsed = _entries(path, data, out)
     execution = _typed(path, "execution", data.get("execution", {}), dict, "a table")
     _unknown(path, "execution", set(execution), _EXECUTION)
     suites = _typed(path, "suites", data.get("suites", ["mini"]), list, "a list of suite names")
@@ -172,7 +223,6 @@ def load_leaderboard(path: str | os.PathLike) -> Leaderboard:
         if mode not in ("pseudo", "closed-loop"):
             raise LeaderboardConfigError(f"{path}: modes: expected 'pseudo' or 'closed-loop', found {mode!r}")
     name = _typed(path, "name", data.get("name", path.stem), str, "a string")
-    out = Path(data["out"]) if "out" in data else Path("runs") / "leaderboards" / path.stem
     try:
         board = Leaderboard(
             name=name,

@@ -6,25 +6,54 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from metis_eval.leaderboard.config import Leaderboard
+from metis_eval.leaderboard.config import Entry, Leaderboard
 from metis_eval.leaderboard.report import write_reports
-from metis_eval.recording.recorder import safe_name
-from metis_eval.runs.execute import run
+from metis_eval.runs.config import ScoreConfig
+from metis_eval.runs.execute import make_pinned, run
 from metis_eval.runs.summary import bootstrap_ci
 
 CellProgress = Callable[[str, int, int], None]
 
 
+class EntryError(RuntimeError):
+    """An entry's agent could not be built (before any of its scenes ran).
+
+    Attributes:
+        entry: The entry.
+        config: The cell's config (agent, checkpoint, options).
+        cause: What building the agent raised.
+    """
+
+    def __init__(self, entry: Entry, config: ScoreConfig, cause: Exception) -> None:
+        super().__init__(f"entry {entry.name!r}: {cause}")
+        self.entry, self.config, self.cause = entry, config, cause
+
+
+def build_agent(board: Leaderboard, entry: Entry, config: ScoreConfig):
+    """A cell's agent, built before its run so a bad entry is named as such.
+
+    Raises:
+        EntryError: Whatever building raised (a refused option, a bad checkpoint), with the entry.
+    """
+    try:
+        return make_pinned(config, board.execution.threads)
+    except (TypeError, ValueError, KeyError, OSError, RuntimeError) as err:
+        raise EntryError(entry, config, err) from err
+
+
 def entry_dir(board: Leaderboard, entry_name: str) -> Path:
     """An entry's run directory (its name sanitised, so it cannot leave ``board.out``)."""
-    return board.out / safe_name(entry_name)
+    return board.entry_dir(entry_name)
 
 
-def run_leaderboard(board: Leaderboard, progress: CellProgress | None = None) -> tuple[list[dict[str, Any]], dict]:
+def run_leaderboard(
+    board: Leaderboard, progress: CellProgress | None = None, *, retry_failed: bool = False
+) -> tuple[list[dict[str, Any]], dict]:
     """Score every cell into ``board.out/<entry>/`` and write the reports.
 
     Args:
         progress: Called with (cell label, scenes done, scenes total).
+        retry_failed: On resume, rerun every failed scene of every cell (see ``runs.execute.run``).
 
     Returns:
         (cells as JSON data, report paths).
@@ -33,7 +62,9 @@ def run_leaderboard(board: Leaderboard, progress: CellProgress | None = None) ->
     for entry, suite, mode, config in board.cells():
         label = f"{entry.name} / {suite} / {mode}"
         report = (lambda done, total, label=label: progress(label, done, total)) if progress else None
-        result = run(config, board.execution, entry_dir(board, entry.name), progress=report)
+        agent = build_agent(board, entry, config)
+        run_dir = entry_dir(board, entry.name)
+        result = run(config, board.execution, run_dir, progress=report, agent=agent, retry_failed=retry_failed)
         cells.append(
             {
                 "entry": entry.name,
