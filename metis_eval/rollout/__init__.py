@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from agents.base import Agent
-from metis_eval.rollout.acting import AgentError, PlanTimeout, StepTimeout
+from metis_eval.rollout.acting import AgentError, PlanTimeout, StepTimeout, reset_agent
 from metis_eval.rollout.closed_loop import closed_loop_batch, score_terminated
 from metis_eval.rollout.pseudo import pseudo_batch, pseudo_result
 from metis_eval.rollout.results import (
@@ -61,22 +61,39 @@ def run_scenes(
     options: RolloutOptions = RolloutOptions(),
     subscribers: Sequence[RolloutSubscriber] = (),
 ) -> list[SceneResult]:
-    """Run ``agent`` on every scene, ``options.batch_size`` scenes in lockstep."""
-    results: list[SceneResult] = []
+    """Run ``agent`` on every scene, ``options.batch_size`` scenes in lockstep.
+
+    Subscribers see every scene start and end, in the order the scenes finish; a scene whose
+    ``reset`` raises or overstays the step timeout ends at once (``agent_error`` / ``timeout``).
+    """
+    results: dict[int, SceneResult] = {}
+    runner = closed_loop_batch if options.mode == "closed-loop" else pseudo_batch
     for i in range(0, len(scenarios), options.batch_size):
-        group = list(scenarios[i : i + options.batch_size])
-        for scenario in group:
-            agent.reset(
-                {
-                    "scene_id": scenario.id,
-                    "mode": options.mode,
-                    "traffic": options.traffic,
-                    "protocol": options.protocol,
-                }
-            )
-        runner = closed_loop_batch if options.mode == "closed-loop" else pseudo_batch
-        results += runner(agent, group, options, list(subscribers))
-    return results
+        group = list(enumerate(scenarios[i : i + options.batch_size], start=i))
+        ready = []
+        for k, scenario in group:
+            problem = reset_agent(agent, _reset_info(scenario, options), options.step_timeout)
+            if problem is None:
+                ready.append((k, scenario))
+                continue
+            outcome = "timeout" if isinstance(problem, PlanTimeout) else "agent_error"
+            results[k] = _failed_at_reset(agent, scenario, options, outcome, str(problem), subscribers)
+        driven = runner(agent, [s for _, s in ready], options, list(subscribers)) if ready else []
+        results.update(zip([k for k, _ in ready], driven, strict=True))
+    return [results[k] for k in range(len(scenarios))]
+
+
+def _reset_info(scenario: Scenario, options: RolloutOptions) -> dict:
+    return {"scene_id": scenario.id, "mode": options.mode, "traffic": options.traffic, "protocol": options.protocol}
+
+
+def _failed_at_reset(agent, scenario, options, outcome: str, error: str, subscribers) -> SceneResult:
+    result = failed(scenario, scenario.id, options, outcome, error)
+    for sub in subscribers:
+        sub.on_scene_start(scenario, options, agent)
+    for sub in subscribers:
+        sub.on_scene_end(result)
+    return result
 
 
 def rollout(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import time
 
 import numpy as np
 
@@ -23,15 +24,45 @@ class StepTimeout(BaseException):
     """A planning call ran past ``RolloutOptions.step_timeout``."""
 
 
+# The deadline of the agent call in progress, in ``time.monotonic()`` seconds (0: none), in memory
+# a supervisor in another process reads: it ends this process when the agent overstays, which an
+# agent can neither catch nor block (a busy C loop, a swallowed StepTimeout). None: no supervisor.
+_supervisor_slot = None
+
+
+def supervise(slot) -> None:
+    """Publish every agent call's deadline to ``slot`` (a shared ``multiprocessing`` double)."""
+    global _supervisor_slot
+    _supervisor_slot = slot
+
+
 @contextlib.contextmanager
-def deadline(seconds: float | None):
-    """Raise :class:`StepTimeout` in the main thread if the block runs longer than ``seconds``."""
+def deadline(seconds: float | None, what: str = "plan"):
+    """Bound an agent call (``act``, ``act_batch``, ``reset``) to ``seconds``.
+
+    In the main thread a SIGALRM raises :class:`StepTimeout` at the deadline, so a cooperative
+    agent times out without losing its process. Under a supervisor (a run's worker processes)
+    the deadline is also published for it to enforce from outside.
+    """
+    slot = _supervisor_slot
+    if seconds and slot is not None:
+        slot.value = time.monotonic() + seconds
+    try:
+        with _alarm(seconds, what):
+            yield
+    finally:
+        if slot is not None:
+            slot.value = 0.0
+
+
+@contextlib.contextmanager
+def _alarm(seconds: float | None, what: str):
     if not seconds or threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def expire(signum, frame):
-        raise StepTimeout(f"the agent took longer than {seconds:g} s to plan (step timeout)")
+        raise StepTimeout(f"the agent took longer than {seconds:g} s to {what} (step timeout)")
 
     previous = signal.signal(signal.SIGALRM, expire)
     signal.setitimer(signal.ITIMER_REAL, seconds)
@@ -56,6 +87,18 @@ def sensors_config(agent: Agent, options: RolloutOptions, mode: str, traffic: st
 
 class PlanTimeout(AgentError):
     """One observation's planning ran past the step timeout."""
+
+
+def reset_agent(agent: Agent, info: dict, timeout: float | None) -> AgentError | None:
+    """``agent.reset(info)`` under the step timeout; the typed failure if it raised or overstayed."""
+    try:
+        with deadline(timeout, "reset"):
+            agent.reset(info)
+    except StepTimeout as err:
+        return PlanTimeout(str(err))
+    except Exception as err:  # the agent's own failure: its scene's agent_error
+        return AgentError(f"reset: {type(err).__name__}: {err}")
+    return None
 
 
 def act(

@@ -45,7 +45,9 @@ def closed_loop_batch(
             entry.error = failed(scenario, scenario.id, options, "sim_error", describe(err))
             live.append(entry)
     privileged = "privileged" in agent.sensors
+    results: dict[int, SceneResult] = {}
     for _ in range(2 * STAGE_STEPS // config.replan_steps + 2):
+        _finish_ended(live, results, options, subscribers)  # as each scene ends, not at the batch's end
         active = [s for s in live if s.error is None and len(s.stage_scores) < 2]
         if not active:
             break
@@ -58,7 +60,16 @@ def closed_loop_batch(
         ]
         _step_all(ready, options, subscribers)
         _end_stages([s for s, _, _ in ready if s.error is None and s.state.done], options, config)
-    return [_finish(s, options, subscribers) for s in live]
+    for k, s in enumerate(live):
+        if k not in results:
+            results[k] = _finish(s, options, subscribers)
+    return [results[k] for k in range(len(live))]
+
+
+def _finish_ended(live: list[_Live], results: dict, options: RolloutOptions, subscribers) -> None:
+    for k, s in enumerate(live):
+        if k not in results and (s.error is not None or len(s.stage_scores) == 2):
+            results[k] = _finish(s, options, subscribers)
 
 
 def _fail(s: _Live, options: RolloutOptions, outcome: str, error: str) -> None:

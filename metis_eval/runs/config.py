@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -97,8 +98,9 @@ class ScoreConfig:
             raise ValueError(f"lqr: expected one of {VELOCITY_FITS}, found {self.lqr!r}")
         if self.num_scenes is not None and self.num_scenes < 1:
             raise ValueError(f"num_scenes: expected at least 1, found {self.num_scenes}")
-        if not self.step_timeout > 0:
-            raise ValueError(f"step_timeout: expected seconds > 0, found {self.step_timeout}")
+        if not (math.isfinite(self.step_timeout) and self.step_timeout > 0):
+            # A worker that never times out could never be ended from outside either.
+            raise ValueError(f"step_timeout: expected finite seconds > 0, found {self.step_timeout}")
 
     @property
     def label(self) -> str:
@@ -115,9 +117,17 @@ class ScoreConfig:
             out["checkpoint"] = self.checkpoint
         return out
 
-    def identity(self, checkpoint_sha256: str) -> dict[str, Any]:
-        """What determines the scores (workers, batch size and backend do not)."""
+    def identity(self, checkpoint_sha256: str, scenes_sha256: str = "") -> dict[str, Any]:
+        """What determines the scores (workers, batch size and backend do not).
+
+        Args:
+            checkpoint_sha256: The agent's weights digest.
+            scenes_sha256: :func:`scenes_digest` of the scenes run (their content hashes), so a
+                regenerated or edited suite never reuses another suite's rows.
+        """
         return {
+            "root": str(Path(self.root).resolve()) if self.root is not None else None,
+            "scenes_sha256": scenes_sha256,
             "agent": self.agent,
             "agent_options": {k: v for k, v in sorted(self.agent_options)},
             "checkpoint_sha256": checkpoint_sha256,
@@ -130,9 +140,9 @@ class ScoreConfig:
             "evaluator_version": __version__,
         }
 
-    def config_hash(self, checkpoint_sha256: str) -> str:
+    def config_hash(self, checkpoint_sha256: str, scenes_sha256: str = "") -> str:
         """sha256 of :meth:`identity` (rows of the results store are keyed by it)."""
-        text = json.dumps(self.identity(checkpoint_sha256), sort_keys=True, separators=(",", ":"))
+        text = json.dumps(self.identity(checkpoint_sha256, scenes_sha256), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
     def to_dict(self) -> dict[str, Any]:
@@ -179,6 +189,12 @@ class Execution:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, found {self.backend!r}")
+
+
+def scenes_digest(scenes: list[tuple[str, str]]) -> str:
+    """sha256 of (scene id, content hash) pairs, in run order."""
+    text = "\n".join(f"{scene_id}:{content_hash}" for scene_id, content_hash in scenes)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def checkpoint_digest(agent) -> str:

@@ -1,8 +1,9 @@
 """The results store: one SQLite database (WAL) per run directory, one row per finished scene.
 
 A row is committed the moment its scene's result reaches the writer, so a run killed at any
-point keeps every finished scene and a rerun skips them. Each row carries the sha256 of its own
-content, so ``metis-eval verify`` notices a row edited by hand.
+point keeps every finished scene and a rerun skips them (a rerun retries the harness's own
+failures, see :func:`scenes_to_rerun`). Each row carries the sha256 of its own content, so
+``metis-eval verify`` notices a row edited by hand.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import sqlite3
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 2  # 2: rows carry the protocol
+SCHEMA_VERSION = 3  # 2: rows carry the protocol; 3: and the scene file's sha256
+RETRIED_BY_DEFAULT = ("sim_error", "timeout")  # the harness's failures, or a slow moment: worth another try
 DB_NAME = "results.sqlite"
 
 _COLUMNS = (
@@ -23,6 +25,7 @@ _COLUMNS = (
     "scene_id",
     "scenario_type",
     "scenario_hash",
+    "file_sha256",
     "checkpoint_sha256",
     "agent",
     "suite",
@@ -51,6 +54,8 @@ class SceneRow:
         scene_id: Scene id.
         scenario_type: Its type tag.
         scenario_hash: Content hash of the scene that was driven ('' if it could not be read).
+        file_sha256: sha256 of the scene file's bytes when the scene ran ('' if there was no
+            file), so a resumed run can tell a repaired file from the one that failed.
         checkpoint_sha256: Weights digest ('' for agents without weights).
         agent, suite, mode, traffic, protocol: What ran.
         outcome: Typed outcome (``scored`` or a failure kind).
@@ -67,6 +72,7 @@ class SceneRow:
     scene_id: str
     scenario_type: str
     scenario_hash: str
+    file_sha256: str
     checkpoint_sha256: str
     agent: str
     suite: str
@@ -156,6 +162,13 @@ class ResultStore:
         )
         return cursor.rowcount == 1
 
+    def replace(self, row: SceneRow) -> None:
+        """Commit a row over the scene's earlier one (a retried failure)."""
+        values = [_encode(getattr(row, c)) for c in _COLUMNS[:-1]] + [row.digest()]
+        self._db.execute(
+            f"INSERT OR REPLACE INTO scenes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})", values
+        )
+
     def finished(self, config_hash: str) -> set[str]:
         """Scene ids that already have a row."""
         rows = self._db.execute("SELECT scene_id FROM scenes WHERE config_hash = ?", (config_hash,))
@@ -188,6 +201,37 @@ class ResultStore:
                 )
             out.append(row)
         return out
+
+
+def scenes_to_rerun(rows: list[SceneRow], file_hashes: dict[str, str], retry_failed: bool = False) -> set[str]:
+    """Which stored scenes a resumed run runs again.
+
+    Args:
+        rows: The run's stored rows.
+        file_hashes: Scene id -> sha256 of its file now ('' if missing).
+        retry_failed: Rerun every failed row (``agent_error`` too), not only the default ones.
+
+    Returns:
+        ``sim_error`` and ``timeout`` rows (the harness's failures, or a slow moment), ``data_error``
+        rows whose scene file changed since (repaired), and with ``retry_failed`` every row that
+        did not score.
+    """
+    out = set()
+    for row in rows:
+        if row.outcome == "scored":
+            continue
+        changed = row.outcome == "data_error" and file_hashes.get(row.scene_id, "") != row.file_sha256
+        if retry_failed or row.outcome in RETRIED_BY_DEFAULT or changed:
+            out.add(row.scene_id)
+    return out
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes ('' if it cannot be read: the scene's load reports why)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 def _encode(value: Any) -> Any:

@@ -1,0 +1,212 @@
+"""One chunk of a run: the scenes a worker drives in lockstep, and the rows they become.
+
+Shared by every backend (in process, the local pool, Ray actors): building the agent, loading
+the scenes, driving them, turning each scene's end into its row the moment it ends, and the rows
+of scenes whose worker was lost.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from metis_eval.recording import McapRecorder
+from metis_eval.recording.recorder import recording_path
+from metis_eval.rollout import RolloutOptions, SceneResult, failed, run_scenes
+from metis_eval.runs.config import ScoreConfig
+from metis_eval.runs.store import SceneRow, file_sha256
+from scenarios.suites import Suite, load_suite
+
+MAX_ATTEMPTS = 2
+RECORDINGS = "recordings"
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """Scenes for one worker call."""
+
+    scene_ids: tuple[str, ...]
+    attempt: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RunIdentity:
+    """What every row of a run shares."""
+
+    config: ScoreConfig
+    config_hash: str
+    checkpoint_sha256: str
+
+
+def make(config: ScoreConfig):
+    """The run's agent (built in the driver first, so a bad checkpoint fails before any scene)."""
+    from agents import make_agent
+
+    return make_agent(config.agent, **config.options)
+
+
+def pin_threads(threads: int) -> None:
+    """Fix BLAS and torch threads for this process (workers must not oversubscribe the cores)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+
+
+# ---- one chunk ------------------------------------------------------------------------
+
+
+def row_for(identity: RunIdentity, result: SceneResult, scene: SceneFiles, recording: str, attempt: int) -> SceneRow:
+    """A store row from a scene result."""
+    config = identity.config
+    return SceneRow(
+        config_hash=identity.config_hash,
+        scene_id=result.scene_id,
+        scenario_type=result.scenario_type,
+        scenario_hash=scene.content_hash,
+        file_sha256=scene.file_sha256,
+        checkpoint_sha256=identity.checkpoint_sha256,
+        agent=config.agent,
+        suite=config.suite,
+        mode=config.mode,
+        traffic=config.traffic,
+        protocol=config.protocol,
+        outcome=result.outcome,
+        error=result.error,
+        epdms=float(result.epdms),
+        pdms=float(result.pdms),
+        subscores={k: float(v) for k, v in result.subscores.items()},
+        stages=tuple(
+            {"stage": s.stage, "epdms": float(s.epdms), "pdms": float(s.pdms), "subscores": dict(s.subscores)}
+            for s in result.stages
+        ),
+        recording=recording,
+        attempts=attempt,
+        wall_s=float(result.wall_s),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneFiles:
+    """What a row records about the scene it ran: its content hash and its file's bytes."""
+
+    content_hash: str = ""
+    file_sha256: str = ""
+
+
+class _RowWriter:
+    """A rollout subscriber that turns each scene's end into its row, the moment it ends."""
+
+    def __init__(self, identity: RunIdentity, run_dir: Path, attempt: int, files: dict, on_row) -> None:
+        self.identity, self.run_dir, self.attempt, self.files, self.on_row = identity, run_dir, attempt, files, on_row
+
+    def on_scene_start(self, scenario, options, agent) -> None:
+        pass
+
+    def on_step(self, event) -> None:
+        pass
+
+    def on_scene_end(self, result: SceneResult) -> None:
+        config = self.identity.config
+        path = recording_path(self.run_dir / RECORDINGS, result.scene_id, config.mode) if config.record else None
+        relative = str(path.relative_to(self.run_dir)) if path is not None and path.exists() else ""
+        self.on_row(row_for(self.identity, result, self.files[result.scene_id], relative, self.attempt))
+
+
+def _options(config: ScoreConfig, batch_size: int = 1) -> RolloutOptions:
+    return RolloutOptions(
+        mode=config.mode,
+        traffic=config.traffic,
+        protocol=config.protocol,
+        lqr=config.lqr,
+        human_filter=config.human_filter,
+        batch_size=batch_size,
+        step_timeout=config.step_timeout,
+        step_scores=config.step_scores,
+    )
+
+
+def run_chunk(
+    agent, identity: RunIdentity, suite: Suite, task: Task, run_dir: Path, on_row: Callable | None = None
+) -> list[SceneRow]:
+    """Drive the chunk's scenes in lockstep; each scene's row goes to ``on_row`` as it finishes.
+
+    Unreadable scenes are ``data_error`` rows. Returns every row, in the order they were made.
+    """
+    config = identity.config
+    options = _options(config, max(1, len(task.scene_ids)))
+    rows: list[SceneRow] = []
+
+    def emit(row: SceneRow) -> None:
+        rows.append(row)
+        if on_row is not None:
+            on_row(row)
+
+    scenes, files = [], {}
+    for scene_id in task.scene_ids:
+        files[scene_id] = SceneFiles(file_sha256=file_sha256(suite.path(scene_id)))
+        try:
+            scenes.append(suite.load(scene_id))
+        except Exception as err:  # any unreadable scene is that scene's data_error, never the run's end
+            result = failed(None, scene_id, options, "data_error", f"{type(err).__name__}: {err}")
+            emit(row_for(identity, result, files[scene_id], "", task.attempt))
+            continue
+        files[scene_id] = dataclasses.replace(files[scene_id], content_hash=scenes[-1].content_hash)
+    subscribers: list[Any] = []
+    if config.record:  # first, so a scene's recording is closed before its row names it
+        subscribers.append(
+            McapRecorder(
+                run_dir / RECORDINGS, suite=config.suite, agent_options=config.options, camera_every=config.camera_every
+            )
+        )
+    subscribers.append(_RowWriter(identity, run_dir, task.attempt, files, emit))
+    if scenes:
+        run_scenes(agent, scenes, options, subscribers)
+    return rows
+
+
+def lost_rows(identity: RunIdentity, suite: Suite, task: Task, why: str, outcome: str = "sim_error") -> list[SceneRow]:
+    """Rows for scenes whose worker was lost: ``sim_error`` (it died) or ``timeout`` (it was ended)."""
+    options = _options(identity.config)
+    rows = []
+    for scene_id in task.scene_ids:
+        try:
+            row = suite.row(scene_id)
+            scene, kind = SceneFiles(row["content_hash"], file_sha256(suite.path(scene_id))), row["type"]
+        except (KeyError, TypeError):
+            scene, kind = SceneFiles(), "unknown"
+        result = failed(None, scene_id, options, outcome, why)
+        rows.append(dataclasses.replace(row_for(identity, result, scene, "", task.attempt), scenario_type=kind))
+    return rows
+
+
+Sink = Callable[[list[SceneRow]], None]
+
+
+def make_pinned(config: ScoreConfig, threads: int):
+    """The agent, built with BLAS/torch pinned to ``threads`` (before the import and after it)."""
+    pin_threads(threads)  # environment variables count only before torch is imported
+    agent = make(config)
+    pin_threads(threads)  # torch.set_num_threads once it is
+    return agent
+
+
+def start_worker(identity: RunIdentity, threads: int) -> tuple[Any, Suite]:
+    """What every worker (process or Ray actor) does once: its agent and its suite."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    return make_pinned(identity.config, threads), load_suite(identity.config.suite, identity.config.root)
+
+
+def retry(identity, suite, task: Task, why: str, pending: collections.deque, sink: Sink) -> None:
+    """Retry a lost chunk one scene at a time; a scene lost twice becomes ``sim_error``."""
+    if task.attempt >= MAX_ATTEMPTS:
+        sink(lost_rows(identity, suite, task, f"{why}, on {task.attempt} attempts"))
+        return
+    for scene_id in task.scene_ids:
+        pending.append(Task((scene_id,), task.attempt + 1))

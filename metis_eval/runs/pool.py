@@ -1,0 +1,286 @@
+"""Worker processes: the local backend's pool, and what each Ray actor hosts.
+
+Each worker is a spawned process with three channels to whoever supervises it:
+
+- a pipe for tasks and results: it sends ``("row", row)`` as each scene finishes and
+  ``("done", None)`` after each chunk;
+- its stdout and stderr, file descriptors 1 and 2 (so C code and subprocesses too), as one pipe
+  the supervisor copies to the run's ``agents.log`` and to its own stderr: whatever an agent
+  prints never reaches the run's stdout, and it survives the worker's death (the kernel holds
+  what was written until the supervisor reads it), so a dead worker's last words name the cause;
+- the deadline of the agent call in progress (``act``, ``act_batch``, ``reset``), in shared
+  memory: the supervisor ends a worker still inside a call :data:`DEADLINE_GRACE_S` past it,
+  which no agent can catch or block.
+
+A lost worker (dead, or ended) is replaced; its unfinished scenes are retried alone, and a scene
+lost alone becomes ``sim_error`` (died twice) or ``timeout`` (overstayed alone).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from multiprocessing.connection import wait
+from pathlib import Path
+from typing import Any
+
+from metis_eval.rollout.acting import supervise
+from metis_eval.runs.chunks import RunIdentity, Sink, Task, lost_rows, retry, run_chunk, start_worker
+from metis_eval.runs.config import Execution
+from metis_eval.runs.store import SceneRow
+
+POLL_S = 0.2  # how often a supervisor looks at its workers' agent-call deadlines
+DEADLINE_GRACE_S = 1.0  # past the deadline a cooperative agent has had its SIGALRM: end the worker
+AGENT_LOG = "agents.log"
+TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why it died
+
+
+def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slot) -> None:
+    """A worker process: build the agent once, then run chunks until told to stop."""
+    sys.stdout.flush()
+    os.dup2(output.fileno(), 1)  # file descriptors, not sys.stdout: C code prints there too
+    os.dup2(output.fileno(), 2)
+    output.close()
+    with contextlib.suppress(AttributeError, ValueError):  # a replaced stream may not reconfigure
+        sys.stdout.reconfigure(line_buffering=True)
+    supervise(slot)
+    agent, suite = start_worker(identity, threads)
+    while True:
+        task = conn.recv()
+        if task is None:
+            return
+        send = lambda row: conn.send(("row", dataclasses.asdict(row)))  # noqa: E731
+        run_chunk(agent, identity, suite, task, Path(run_dir), on_row=send)
+        conn.send(("done", None))
+
+
+class _Output:
+    """A worker's stdout/stderr as the supervisor reads it: copied to the log and stderr, its tail kept."""
+
+    def __init__(self, reader, log) -> None:
+        self.reader, self.log = reader, log
+        self.tail: collections.deque[str] = collections.deque(maxlen=TAIL_LINES)
+        self.open = True
+
+    def pump(self) -> None:
+        """Copy what is waiting (one read); at the end of the stream, stop watching it."""
+        try:
+            data = os.read(self.reader.fileno(), 65536)
+        except OSError:
+            data = b""
+        if not data:
+            self.open = False
+            self.reader.close()
+            return
+        self.log.write(data)
+        with contextlib.suppress(OSError, ValueError):  # a closed terminal must not stop the run
+            sys.stderr.buffer.write(data)
+            sys.stderr.flush()
+        self.tail.extend(line for line in data.decode(errors="replace").splitlines() if line.strip())
+
+    def drain(self) -> None:
+        """Read to the end (the worker is gone, so its end of the pipe is closed)."""
+        while self.open:
+            self.pump()
+
+    def last_words(self) -> str:
+        return self.tail[-1].strip() if self.tail else ""
+
+
+@dataclasses.dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    output: _Output
+    slot: Any  # the deadline of the agent call in progress (time.monotonic() seconds, 0: none)
+    task: Task | None = None
+    reported: set[str] = dataclasses.field(default_factory=set)
+
+    def start(self, task: Task) -> None:
+        self.task, self.reported = task, set()
+        with contextlib.suppress(BrokenPipeError, OSError):  # it died already: its sentinel says so next
+            self.conn.send(task)
+
+    def overdue(self, now: float) -> bool:
+        deadline = self.slot.value
+        return self.task is not None and deadline > 0 and now > deadline + DEADLINE_GRACE_S
+
+
+@dataclasses.dataclass(frozen=True)
+class Loss:
+    """A worker lost in the middle of a task.
+
+    Attributes:
+        task: The task's scenes that had not sent their rows.
+        timed_out: Its supervisor ended it for overstaying an agent call's deadline (else it died).
+        exitcode: Its exit code (None if unknown).
+        last_words: The last line it printed (a traceback's last line, say), '' if none.
+    """
+
+    task: Task
+    timed_out: bool
+    exitcode: int | None
+    last_words: str = ""
+
+
+class Pool:
+    """Spawned worker processes, each with its own pipes, so a death is pinned to its task.
+
+    Args:
+        identity: The run.
+        threads: torch/BLAS threads per worker.
+        run_dir: The run directory (recordings, ``agents.log``).
+        num_workers: How many.
+    """
+
+    def __init__(self, identity: RunIdentity, threads: int, run_dir: Path, num_workers: int) -> None:
+        self.ctx = multiprocessing.get_context("spawn")  # fork after torch is loaded can deadlock OpenMP
+        self.args = (identity, threads, str(run_dir))
+        self.log = open(Path(run_dir) / AGENT_LOG, "ab", buffering=0)  # noqa: SIM115 - closed by close()
+        self.workers: list[_Worker] = [self._spawn() for _ in range(num_workers)]
+
+    def _spawn(self) -> _Worker:
+        parent, child = self.ctx.Pipe()
+        reader, writer = self.ctx.Pipe(duplex=False)
+        slot = self.ctx.RawValue("d", 0.0)
+        process = self.ctx.Process(target=_worker, args=(child, writer, *self.args, slot), daemon=True)
+        process.start()
+        child.close()
+        writer.close()  # the worker holds the only write end: end of stream = the worker is gone
+        return _Worker(process, parent, _Output(reader, self.log), slot)
+
+    def replace(self, index: int, kill: bool = False) -> _Worker:
+        """End worker ``index`` (killing it if asked), start a new one there; the old one, joined."""
+        worker = self.workers[index]
+        if kill:
+            worker.process.kill()
+        worker.conn.close()
+        worker.process.join(timeout=5)
+        worker.output.drain()
+        self.workers[index] = self._spawn()
+        return worker
+
+    def handles(self) -> dict[Any, int]:
+        """What to wait on: every open output, and each busy worker's pipe and process."""
+        out = {w.output.reader: k for k, w in enumerate(self.workers) if w.output.open}
+        for k, w in enumerate(self.workers):
+            if w.task is not None:
+                out |= {w.conn: k, w.process.sentinel: k}
+        return out
+
+    def close(self) -> None:
+        """Stop every worker (politely, then by force), read their last output, close the log."""
+        for worker in self.workers:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                worker.conn.send(None)
+        for worker in self.workers:
+            worker.process.join(timeout=10)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join(timeout=5)
+            worker.conn.close()
+            worker.output.drain()
+        self.log.close()
+
+
+def local_pool(identity, suite, tasks: Sequence[Task], run_dir: Path, execution: Execution, sink: Sink) -> None:
+    """Run ``tasks`` on ``execution.workers`` local worker processes, rows to ``sink`` as they come."""
+    pending = collections.deque(tasks)
+    pool = Pool(identity, execution.threads, run_dir, min(execution.workers, len(tasks)))
+    try:
+        while pending or any(w.task is not None for w in pool.workers):
+            for worker in pool.workers:
+                if worker.task is None and pending:
+                    worker.start(pending.popleft())
+            handles = pool.handles()
+            ready = wait(list(handles), timeout=POLL_S)
+            busy = [k for k, w in enumerate(pool.workers) if w.task is not None]
+            for index in dict.fromkeys([handles[r] for r in ready] + busy):  # in order, each once
+                event = _serve(pool, index, ready)
+                if isinstance(event, Loss):
+                    handle_loss(identity, suite, event, pending, sink)
+                elif event is not None and event[0] == "row":
+                    sink([SceneRow.from_dict(event[1])])
+    finally:
+        pool.close()
+
+
+def host_task(pool: Pool, task: Task) -> Iterator[tuple[str, Any]]:
+    """Run ``task`` on the pool's one worker: what a Ray actor streams back to its driver.
+
+    Yields:
+        ``("row", row dict)`` as each scene finishes, then ``("done", None)`` or ``("lost", Loss)``.
+    """
+    pool.workers[0].start(task)
+    while True:
+        event = _serve(pool, 0, wait(list(pool.handles()), timeout=POLL_S))
+        if isinstance(event, Loss):
+            yield ("lost", event)
+            return
+        if event is not None:
+            yield event
+            if event[0] == "done":
+                return
+
+
+def _serve(pool: Pool, index: int, ready: list) -> tuple[str, Any] | Loss | None:
+    """One step of a worker: its output, a message it sent, its death, or its deadline passing."""
+    worker = pool.workers[index]
+    if worker.output.open and worker.output.reader in ready:
+        worker.output.pump()
+    if worker.task is None:
+        return None
+    if worker.conn in ready:
+        message = _receive(worker.conn)
+        if message is not None and message[0] == "row":
+            worker.reported.add(message[1]["scene_id"])
+            return message
+        if message is not None:
+            worker.task = None
+            return message
+        return _lose(pool, index, timed_out=False)
+    if worker.process.sentinel in ready:
+        return _lose(pool, index, timed_out=False)
+    if worker.overdue(time.monotonic()):
+        return _lose(pool, index, timed_out=True)
+    return None
+
+
+def _lose(pool: Pool, index: int, timed_out: bool) -> Loss:
+    """End a worker that died or overstayed (a new one takes its place); what it had not finished."""
+    task = pool.workers[index].task
+    reported = pool.workers[index].reported
+    pool.workers[index].task = None
+    old = pool.replace(index, kill=timed_out)
+    unfinished = dataclasses.replace(task, scene_ids=tuple(s for s in task.scene_ids if s not in reported))
+    return Loss(unfinished, timed_out, old.process.exitcode, old.output.last_words())
+
+
+def handle_loss(identity, suite, loss: Loss, pending: collections.deque, sink: Sink) -> None:
+    """Retry a lost worker's unfinished scenes, or store them as lost (every backend)."""
+    task = loss.task
+    if not task.scene_ids:
+        return
+    if not loss.timed_out:
+        said = f": {loss.last_words}" if loss.last_words else ""
+        why = f"the worker process died (exit code {loss.exitcode}) running this scene{said}"
+        retry(identity, suite, task, why, pending, sink)
+    elif len(task.scene_ids) > 1:  # which scene's planning hung is unknown: each runs again alone
+        pending.extend(Task((scene_id,), task.attempt + 1) for scene_id in task.scene_ids)
+    else:
+        timeout = identity.config.step_timeout
+        why = f"the agent did not return from a call within {timeout:g} s (step timeout); its worker was ended"
+        sink(lost_rows(identity, suite, task, why, outcome="timeout"))
+
+
+def _receive(conn) -> tuple[str, Any] | None:
+    try:
+        return conn.recv()
+    except (EOFError, OSError):
+        return None
