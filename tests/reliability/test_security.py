@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import re
-import socket
+import sys
 from pathlib import Path
 
 import pytest
 
 from metis_eval.recording.recorder import recording_path, safe_name
+from tests.reliability import netns
 
 PACKAGES = ("metis_eval", "agents", "scenarios", "metrics")
 ROOT = Path(__file__).parents[2]
@@ -41,35 +43,117 @@ def test_hostile_scene_ids_cannot_leave_the_run_directory(tmp_path, scene_id):
     assert "/" not in safe_name(scene_id) and "\\" not in safe_name(scene_id)
 
 
-def test_nothing_reaches_for_the_network(monkeypatch, tmp_path):
-    """A Metis rollout with recording, scoring and the checkpoint load, with sockets disabled."""
+CLI_TIMEOUT_S = 120  # each command; the pair takes about 11 s on a 2-core machine
+UNANSWERED = ("10.203.0.9", 80)  # on the namespace's veth subnet: routed out, nobody there
+# Code that reaches for UNANSWERED, each where one witness of tests/reliability/netns.py must see it.
+REACH_OUT = {
+    # the command's own process, through Python's socket module: the audit hook and the kernel
+    "python": f"""import socket
+try:
+    socket.create_connection({UNANSWERED!r}, timeout=0.2)
+except OSError:
+    pass  # nothing answers: the attempt is what counts
+""",
+    # a spawned worker process, as the CLI's are: the hook it inherits, and the kernel
+    "worker": f"""import multiprocessing, socket
+worker = multiprocessing.get_context("spawn").Process(target=socket.create_connection, args=({UNANSWERED!r}, 0.2))
+worker.start()
+worker.join()
+""",
+    # C code (libc's connect through ctypes), which no audit hook sees: the kernel's packet count
+    "c_code": f"""import ctypes, socket, struct, time
+libc = ctypes.CDLL(None, use_errno=True)
+fd = libc.socket(socket.AF_INET, socket.SOCK_STREAM | socket.SOCK_NONBLOCK, 0)
+# struct sockaddr_in: the family in host byte order, the port and address in network order
+host, port = {UNANSWERED!r}
+address = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s8x", port, socket.inet_aton(host))
+libc.connect(fd, address, len(address))
+time.sleep(0.3)  # the kernel resolves and sends while the socket lives
+""",
+}
 
-    def refuse(*args, **kwargs):
-        raise AssertionError(f"network access attempted: {args!r}")
 
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket, "create_connection", refuse)
-    monkeypatch.setattr(socket, "getaddrinfo", refuse)
-    from agents import make_agent
-    from metis_eval.recording import McapRecorder
-    from metis_eval.rollout import RolloutOptions, run_scenes
-    from scenarios.suites import load_suite
-
-    scene = load_suite("mini").load("mini-00000-following")
-    results = run_scenes(make_agent("metis", steps=1), [scene], RolloutOptions(mode="pseudo"), [McapRecorder(tmp_path)])
-    assert results[0].scored
+def _in_namespace(root: Path, command: list[str]) -> dict:
+    """``command`` from an empty folder, in a network namespace of its own (:func:`netns.run`)."""
+    root.mkdir()
+    # offscreen, never dummy (conftest); no *_OFFLINE switch: the code itself must stay local
+    return netns.run(command, root, cwd=root, env={"SDL_VIDEODRIVER": "offscreen"}, timeout_s=CLI_TIMEOUT_S)
 
 
-def test_ray_is_started_private_and_without_dashboard(monkeypatch):
+def _cli(root: Path, *args: str) -> dict:
+    """``python -m metis_eval ARGS`` in a network namespace of its own; exit 0 or the test fails."""
+    done = _in_namespace(root, [sys.executable, "-m", "metis_eval", *args])
+    assert done["returncode"] == 0, f"metis-eval {args[0]}:\n{done['stdout'][-3000:]}\n{done['stderr'][-6000:]}"
+    return done
+
+
+def test_the_cli_reaches_for_no_network(tmp_path):
+    """The real CLI scores Metis (recording on, in its worker process), then replays and re-scores the MCAP.
+
+    Each command runs in a network namespace of its own whose outside world is routable but
+    silent. Every witness must have seen nothing beyond loopback: the audit hook of every Python
+    process (connect, sendto, name lookups), the socket table (nothing listening or connected
+    there), and the kernel's count of packets sent toward the outside world, C code's included.
+    """
+    netns.skip_unless_available("the no-network check")
+    run_dir = tmp_path / "run"
+    scoring = ("--agent", "metis", "--mode", "pseudo", "--num-scenes", "1", "--out", str(run_dir), "--format", "json")
+    score = _cli(tmp_path / "score", "score", *scoring)
+    summary = json.loads(score["stdout"])
+    assert summary["num_scenes"] == 1 and summary["outcomes"]["scored"] == 1, summary["outcomes"]
+    (recording,) = sorted((run_dir / "recordings").glob("*.mcap"))
+    replay = _cli(tmp_path / "replay", "replay", str(recording), "--rescore")
+    # The hook must have been in the scene's worker process too, or it proves nothing about workers.
+    assert any("spawn_main" in line for line in score["processes"]), score["processes"]
+    for name, done in (("score", score), ("replay", replay)):
+        assert not netns.reached_out(done), f"metis-eval {name} reached out:\n" + "\n".join(netns.reached_out(done))
+
+
+@pytest.mark.parametrize("where", sorted(REACH_OUT))
+def test_the_network_check_sees_a_process_that_reaches_out(tmp_path, where):
+    """The check above would fail: an attempt toward the outside, from each place code runs, is seen."""
+    netns.skip_unless_available("the no-network check")
+    done = _in_namespace(tmp_path / "reach", [sys.executable, "-c", REACH_OUT[where]])
+    signs = netns.reached_out(done)
+    assert signs, f"an attempt from {where} went unseen"
+    assert done["veth_packets"] > 0, signs  # the kernel sees every process and every language
+    if where != "c_code":  # the audit hook sees Python's sockets, in whichever process
+        attempts = [line for line in done["audit"] if line.endswith(f"socket.connect {UNANSWERED!r}")]
+        assert attempts, done["audit"]
+        spawned = any("spawn_main" in line for line in attempts)
+        assert spawned == (where == "worker"), attempts
+
+
+def test_starting_a_local_ray_bounds_it_and_leaves_the_driver_as_it_was(monkeypatch):
+    """What ``ray.init`` is handed, and that local-only mode is undone in the driver afterwards.
+
+    ``ray.init`` is faked, so this says nothing about privacy: that is checked on the socket table
+    of a real run, ``tests/reliability/test_ray_private.py``.
+    """
+    import os
+
     ray = pytest.importorskip("ray")
+    from ray._private import node, ray_constants
+
     from metis_eval.runs import ray_backend
 
     seen = {}
+
+    def fake_init(**kwargs):
+        env = {name: os.environ.get(name) for name in ray_backend.LOCAL_ONLY_ENV}
+        seen.update(kwargs, env=env, cluster=ray_constants.ENABLE_RAY_CLUSTER, api=node.Node.start_api_server)
+
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
-    monkeypatch.setattr(ray, "init", lambda **kwargs: seen.update(kwargs))
+    monkeypatch.setattr(ray, "init", fake_init)
+    before = ({name: os.environ.get(name) for name in ray_backend.LOCAL_ONLY_ENV}, ray_constants.ENABLE_RAY_CLUSTER)
     assert ray_backend._init(None, 2) is True
-    assert seen["include_dashboard"] is False and seen["dashboard_host"] == "127.0.0.1"
     assert seen["object_store_memory"] == ray_backend.OBJECT_STORE_BYTES and seen["num_cpus"] == 2
+    assert seen["include_dashboard"] is False and seen["_node_ip_address"] == "127.0.0.1"
+    assert seen["runtime_env"] == {"worker_process_setup_hook": ray_backend.SETUP_HOOK}
+    assert seen["env"] == ray_backend.LOCAL_ONLY_ENV and seen["cluster"] is False
+    assert seen["api"] is ray_backend._no_dashboard
+    after = ({name: os.environ.get(name) for name in ray_backend.LOCAL_ONLY_ENV}, ray_constants.ENABLE_RAY_CLUSTER)
+    assert after == before and node.Node.start_api_server is not ray_backend._no_dashboard
 
 
 def test_text_encoders_load_only_from_local_paths(tmp_path):
