@@ -43,6 +43,7 @@ TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why 
 
 def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slot) -> None:
     """A worker process: build the agent once, then run chunks until told to stop."""
+    _die_with_parent()
     sys.stdout.flush()
     os.dup2(output.fileno(), 1)  # file descriptors, not sys.stdout: C code prints there too
     os.dup2(output.fileno(), 2)
@@ -58,6 +59,23 @@ def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slo
         send = lambda row: conn.send(("row", dataclasses.asdict(row)))  # noqa: E731
         run_chunk(agent, identity, suite, task, Path(run_dir), on_row=send)
         conn.send(("done", None))
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel to kill this process when its supervisor dies (Linux).
+
+    A supervisor killed with SIGKILL cannot end its workers, and a worker inside a hanging agent
+    never reads the pipe that would tell it; without this it would live on as an orphan.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # the supervisor died before the request took effect
+        os._exit(1)
 
 
 class _Output:

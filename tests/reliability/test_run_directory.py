@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 FAULTY = str(Path(__file__).parents[1] / "fixtures" / "faulty_agents.py")
 VICTIM = "mini-00003-cut_in"
 
@@ -83,6 +85,20 @@ def test_each_scene_is_committed_as_it_finishes_not_at_the_end_of_its_chunk(tmp_
     finally:
         run.send_signal(signal.SIGKILL)
         run.wait()
+
+
+def test_workers_do_not_outlive_a_killed_run(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    run = hold(tmp_path)
+    try:
+        wait_for(lambda: stored(tmp_path), 90, "the failed scene's row")  # the worker now hangs in the agent
+        workers = psutil.Process(run.pid).children(recursive=True)
+        assert workers
+    finally:
+        run.send_signal(signal.SIGKILL)
+        run.wait()
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, f"orphaned workers: {[p.pid for p in alive]}"
 
 
 def test_what_an_agent_prints_never_reaches_stdout(tmp_path):
