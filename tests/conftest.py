@@ -12,6 +12,16 @@ os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # never "dummy": blank fr
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Start the files marked ``slow`` first.
+
+    ``pytest -n 2 --dist loadfile`` hands out files in collection order; the slowest (real
+    processes, Ray, training) sit late alphabetically and used to leave one worker running
+    alone at the end. Longest first keeps both busy.
+    """
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture(scope="session")
 def generated_scenes():
     """One generated scene per scenario type (seeded), built once per test session."""

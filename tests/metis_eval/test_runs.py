@@ -19,6 +19,8 @@ from metis_eval.leaderboard import LeaderboardConfigError, load_leaderboard
 from metis_eval.runs import Execution, ResultStore, ScoreConfig, run
 from metis_eval.runs.summary import bootstrap_ci
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 FAULTY = str(Path(__file__).parents[1] / "fixtures" / "faulty_agents.py")
 KEYS = {"epdms", "pdms", "coverage", "num_scenes", "outcomes", "subscores"}
 SUBSCORES = {"nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec"}

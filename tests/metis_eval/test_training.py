@@ -28,6 +28,8 @@ from metis_eval.training.data import (
 from scenarios.geometry import to_local
 from scenarios.suites import load_suite
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 SPEC = DataSpec(start_stride=20)
 
 

@@ -9,6 +9,8 @@ import pytest
 from metis_eval.runs import Execution, ScoreConfig, run
 from tests.fixtures.recordings import payloads
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 
 def _payloads(run_dir: Path) -> dict[str, list]:
     """Every recording's messages, wall-clock fields removed."""

@@ -12,6 +12,8 @@ from typer.testing import CliRunner
 from metis_eval.cli.main import app
 from scenarios.suites import load_suite
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 FAULTY = str(Path(__file__).parents[1] / "fixtures" / "faulty_agents.py")
 VICTIM = "mini-00003-cut_in"  # the faulty agents fail on scenes whose id contains "cut_in"
 

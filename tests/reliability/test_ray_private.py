@@ -27,6 +27,7 @@ import pytest
 if __name__ != "__main__":  # the child runs this file as a script, where `tests` is no package; it needs no helper
     from tests.reliability import netns
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 CHILD_TIMEOUT_S = 150
 DECOYS = ("agents", "scenarios", "metrics", "metis_eval")
 BOOM_AGENTS = '''"""Agents that cannot start (test_ray_private): one raises, one ends its process."""

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "5", "--batch-size", "1"]
 BOARD = """
 name = "kill test"

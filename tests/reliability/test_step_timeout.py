@@ -13,6 +13,8 @@ from typer.testing import CliRunner
 from metis_eval.cli.main import app
 from metis_eval.runs import ScoreConfig
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
+
 FAULTY = str(Path(__file__).parents[1] / "fixtures" / "faulty_agents.py")
 VICTIM = "mini-00003-cut_in"
 
