@@ -9,15 +9,38 @@ topic                      schema                        content
 /rollout/frame             metis_eval.RolloutFrame       a pseudo-mode frame: its plan and one-shot scores
 /rollout/result            metis_eval.RolloutResult      the scene's outcome, per-stage and final scores
 /map                       foxglove.SceneUpdate          lanes, areas, route (once, persistent)
-/scene                     foxglove.SceneUpdate          ego, agents, lights, plan (every tick)
-/tf                        foxglove.FrameTransform       world -> ego (every tick)
+/scene                     foxglove.SceneUpdate          ego, agents, lights, plan (every tick / frame)
+/tf                        foxglove.FrameTransform       world -> ego (every tick; pseudo: a frame each)
+/tf/scene                  foxglove.FrameTransform       scene -> world (once, at log time 0)
 /camera                    foxglove.CompressedImage      the front camera (JPEG, every N plans)
 /camera/predicted          foxglove.CompressedImage      predicted future frames, tiled (when provided)
 =========================  ============================  ===============================================
 
 The scenario log itself rides along as the attachment ``scenario.mcap``, so a recording can be
-replayed and re-scored from the file alone. Message times are scene time (log step x 0.1 s), so
-the same rollout gives the same message bytes; only the header's ``started_at`` is wall clock.
+replayed and re-scored from the file alone.
+
+Time base: log time is the scenario log's own clock, log step x 0.1 s, so log time 0 is the
+log's first step and the scene's t0 (its ``current_index``, step 20 on ``mini``) is at 2.0 s; a
+recording and its embedded scenario log line up when opened together. A viewer showing wall
+dates shows 1970-01-01 plus that offset. The same rollout gives the same message bytes; only the
+header's ``started_at`` and the result's ``wall_s`` are wall clock.
+
+Frames (presentation only; the JSON channels keep world coordinates): the Foxglove entities on
+``/map`` and ``/scene`` are drawn in the ``scene`` frame, whose origin is the ego's logged
+position at t0 and whose axes are parallel to ``world``'s. ``scene`` is the root of the frame
+tree (``/tf/scene`` hangs ``world`` below it), so a viewer that picks the root by default opens
+on the scene instead of hundreds of metres away from it. Pseudo-mode stage-2 variants each get
+their own ego frame, ``ego/s2/<k>``, because the five of them share timestamps.
+
+Write order: every channel is written in log-time order and chunks do not overlap in time.
+Pseudo-mode frames are published only after the scene is scored, so the recorder keeps them
+until the scene ends and writes them sorted by log step (protocol order within one step), one
+``/scene`` update per step whose entities live until the next one (the last forever); closed-loop
+entities are replaced every tick and never expire.
+
+Version: ``FORMAT_VERSION`` covers what readers and re-scoring read (the ``/rollout/*``
+channels and the attachment). Frames, lifetimes and write order changed without a bump: they
+are Foxglove presentation, files of both layouts read the same.
 """
 
 from __future__ import annotations
@@ -28,6 +51,9 @@ FORMAT = "metis-eval/rollout"
 FORMAT_VERSION = 1
 PROFILE = "metis-eval-rollout"
 SCENARIO_ATTACHMENT = "scenario.mcap"
+SCENE_FRAME = "scene"
+"""The frame Foxglove entities are drawn in: origin at the ego's logged position at t0, axes as ``world``."""
+TIME_BASE = "log step x 0.1 s: log time 0 is the scenario log's first step (the embedded scenario.mcap's clock)"
 
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
@@ -126,6 +152,7 @@ FOXGLOVE_TOPICS = {
     "/map": "foxglove.SceneUpdate",
     "/scene": "foxglove.SceneUpdate",
     "/tf": "foxglove.FrameTransform",
+    "/tf/scene": "foxglove.FrameTransform",
     "/camera": "foxglove.CompressedImage",
     "/camera/predicted": "foxglove.CompressedImage",
 }

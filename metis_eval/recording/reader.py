@@ -111,7 +111,8 @@ class Recording:
         scenario: The scene, from the embedded scenario log.
         stages: Closed-loop stage starts.
         steps: Closed-loop plans in order.
-        frames: Pseudo-mode frames in order.
+        frames: Pseudo-mode frames in log-time order (t0 - 0.5 s, t0, then the stage-2 frames;
+            protocol order within one step).
         result: The recorded result (``/rollout/result``), None if the file was cut before it.
         complete: Whether the file was closed by its writer.
         lost_bytes: Bytes that could not be read (tolerant mode, truncated file).
@@ -217,7 +218,9 @@ def _build(path, by_topic, scenario, complete, lost, messages, images) -> Record
     try:
         stages = tuple(_stage(d, scenario.tracks) for d in by_topic["/rollout/stage"])
         steps = tuple(_step(d, scenario.tracks) for d in by_topic["/rollout/step"])
-        frames = tuple(_frame(d) for d in by_topic["/rollout/frame"])
+        # a strict read is in log-time order already; a tolerant one is in file order, which older
+        # recorders wrote in protocol order
+        frames = tuple(sorted((_frame(d) for d in by_topic["/rollout/frame"]), key=lambda f: f.step))
     except (KeyError, TypeError, ValueError) as err:
         raise McapFileError(path, f"schema violation: {type(err).__name__}: {err}") from None
     camera = [(m.log_time, m.data) for m in messages if m.topic == "/camera"]

@@ -1,10 +1,15 @@
 """The MCAP recorder: a subscriber of the rollout loop, one file per scene and mode.
 
 Crash safety: each file is written as ``<name>.mcap.part`` and flushed (its chunk closed) after
-every plan, so a killed process loses at most the plan in progress (well under a second of
-wall time); a finished scene is closed with its summary and index and renamed to
+every closed-loop plan, so a killed process loses at most the plan in progress (well under a
+second of wall time); a finished scene is closed with its summary and index and renamed to
 ``<name>.mcap``. The flush points depend only on the rollout, so the same rollout gives the same
 chunks and bytes.
+
+Write order: each channel is written in log-time order. Closed-loop events arrive in time order.
+Pseudo-mode frames arrive in protocol order (t0, t0 - 0.5 s, then each stage-2 variant at t0 + 4 s
+and its previous frame 0.5 s earlier), and only after the whole scene was scored, so they are
+kept until the scene ends and written sorted by log step, one chunk per step.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import io
+import itertools
 import os
 import re
 from collections.abc import Mapping
@@ -28,7 +34,16 @@ from mcap_protobuf.schema import register_schema
 from agents.base import Agent
 from metis_eval import __version__
 from metis_eval.env import core
-from metis_eval.recording.format import FORMAT, FORMAT_VERSION, PROFILE, SCENARIO_ATTACHMENT, SCHEMAS
+from metis_eval.recording import viewer
+from metis_eval.recording.format import (
+    FORMAT,
+    FORMAT_VERSION,
+    PROFILE,
+    SCENARIO_ATTACHMENT,
+    SCENE_FRAME,
+    SCHEMAS,
+    TIME_BASE,
+)
 from metis_eval.sensors.camera import CameraConfig, FrontCamera
 from scenarios import foxglove as fox
 from scenarios.geometry import to_world
@@ -39,9 +54,6 @@ from scenarios.scenario import Scenario
 from scenarios.types import SIM_DT
 
 STEP_NS = round(SIM_DT * 1e9)
-PLAN_RGBA = (0.1, 0.9, 0.9, 0.95)
-TRACKED_RGBA = (0.95, 0.3, 0.8, 0.8)
-ROUTE_RGBA = (0.3, 0.9, 0.3, 0.35)
 PREDICTED_KEY = "predicted_frames"
 """A plan's ``info`` entry with (T, H, W, 3) uint8 predicted future frames (Metis with-video)."""
 
@@ -173,7 +185,11 @@ class McapRecorder:
 
 
 class SceneWriter:
-    """One open recording."""
+    """One open recording.
+
+    Foxglove entities are drawn in the ``scene`` frame (origin: the ego's logged position at t0),
+    the JSON channels keep world coordinates; see :mod:`metis_eval.recording.format`.
+    """
 
     def __init__(self, path: Path, scenario: Scenario, header: dict[str, Any], recorder: McapRecorder) -> None:
         self.path, self.scenario, self.recorder = path, scenario, recorder
@@ -184,16 +200,25 @@ class SceneWriter:
         self.writer.start(profile=PROFILE, library=f"metis-eval {__version__}")
         self.channels = self._register()
         self.stage, self.row, self.plans = 0, 0, 0
+        self.origin = viewer.scene_origin(scenario)
         self._sensor: FrontCamera | None = None
-        self.writer.add_metadata(FORMAT, {k: str(v) for k, v in header.items() if not isinstance(v, dict)})
+        self._pending: list = []  # pseudo-mode frame events, written sorted when the scene ends
+        self.writer.add_metadata(FORMAT, self._metadata(header))
         self._json("/rollout/header", header, 0)
         self.writer.flush()  # the header's chunk goes first: a file cut anywhere later still names its run
         self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", scenario_bytes(scenario))
-        route = fox.path_entity(scenario.route.centerline, 0, 0, "route", ROUTE_RGBA)
-        update = fox.map_scene_update(scenario.roadmap, 0)
-        update.entities.append(route)
-        self._proto("/map", update, 0)
+        self._proto("/map", viewer.map_update(scenario, self.origin), 0)
+        self._proto("/tf/scene", viewer.scene_transform(self.origin), 0)
         self.writer.flush()
+
+    def _metadata(self, header: dict[str, Any]) -> dict[str, str]:
+        """The header's plain fields, plus what a viewer needs to read times and frames."""
+        metadata = {k: str(v) for k, v in header.items() if not isinstance(v, dict)}
+        metadata["time_base"] = TIME_BASE
+        metadata["t0_log_time_ns"] = str(self.scenario.current_index * STEP_NS)
+        metadata["scene_frame"] = SCENE_FRAME
+        metadata["scene_frame_origin_in_world"] = f"{float(self.origin[0])!r} {float(self.origin[1])!r}"
+        return metadata
 
     def _register(self) -> dict[str, int]:
         channels = {}
@@ -202,9 +227,11 @@ class SceneWriter:
             channels[topic] = self.writer.register_channel(topic, "json", schema_id)
         scene = register_schema(self.writer, SceneUpdate)
         image = register_schema(self.writer, CompressedImage)
+        transform = register_schema(self.writer, FrameTransform)
         channels["/map"] = self.writer.register_channel("/map", "protobuf", scene)
         channels["/scene"] = self.writer.register_channel("/scene", "protobuf", scene)
-        channels["/tf"] = self.writer.register_channel("/tf", "protobuf", register_schema(self.writer, FrameTransform))
+        channels["/tf"] = self.writer.register_channel("/tf", "protobuf", transform)
+        channels["/tf/scene"] = self.writer.register_channel("/tf/scene", "protobuf", transform)
         channels["/camera"] = self.writer.register_channel("/camera", "protobuf", image)
         channels["/camera/predicted"] = self.writer.register_channel("/camera/predicted", "protobuf", image)
         return channels
@@ -218,11 +245,13 @@ class SceneWriter:
     # ---- events ---------------------------------------------------------------------------
 
     def record(self, event) -> None:
-        """Record one step event (closed loop) or frame event (pseudo)."""
+        """Record one step event (closed loop) or keep one frame event (pseudo, written at the end)."""
         if event.frame is not None:
-            self._frame(event)
-        else:
-            self._step(event)
+            # Frames arrive out of time order, all after the scene was scored: nothing is lost
+            # by holding them, and writing them sorted keeps every channel in log-time order.
+            self._pending.append(event)
+            return
+        self._step(event)
         self.plans += 1
         self.writer.flush()
 
@@ -252,10 +281,10 @@ class SceneWriter:
             plan.step * STEP_NS,
         )
         world_plan = to_world(plan.poses, plan.issued_from[:3])
+        camera = bool(self.recorder.camera_every) and self.plans % self.recorder.camera_every == 0
+        self._images(event, plan.step, plan.issued_from, state.agents[self.row], plan.info, camera)
         for r in rows:
-            ns = (state.start + r) * STEP_NS
-            self._world(ns, state.ego[r], state.agents[r], state.start + r, world_plan, plan.states, "")
-        self._images(event, plan.step, plan.issued_from, state.agents[self.row], plan.info)
+            self._tick(state.start + r, state.ego[r], state.agents[r], world_plan, plan.states)
         self.row = rows.stop - 1
 
     def _stage_start(self, state: core.SimState) -> None:
@@ -274,57 +303,58 @@ class SceneWriter:
             state.start * STEP_NS,
         )
 
-    def _frame(self, event) -> None:
-        state: core.SimState = event.state
-        frame = event.frame
-        ns = state.step * STEP_NS
-        info = dict(getattr(event.plan, "info", {}) or {})
-        self._json(
-            "/rollout/frame",
-            {
-                "key": event.key,
-                "stage": event.stage,
-                "step": state.step,
-                "plan": frame.plan.tolist(),
-                "plan_info": jsonable(info),
-                "ego": state.ego_state.tolist(),
-                "epdms": float(frame.epdms),
-                "pdms": float(frame.pdms),
-                "subscores": {k: float(v) for k, v in frame.subscores.items()},
-                "observation": observation_dict(event.observation),
-            },
-            ns,
-        )
-        world_plan = to_world(frame.plan, state.ego_state[:3])
-        self._world(ns, state.ego_state, state.agents[0], state.step, world_plan, frame.states, f"/{event.key}")
-        if event.key == "orig":
-            self._images(event, state.step, state.ego_state, state.agents[0], info)
+    def _tick(self, step: int, ego: np.ndarray, snapshot: Tracks, world_plan: np.ndarray, tracked) -> None:
+        """One closed-loop tick on ``/scene`` and ``/tf``.
 
-    def _world(self, ns, ego, snapshot, step, world_plan, tracked, suffix: str) -> None:
-        """The ego, agents, lights and plan at one tick on ``/scene`` and ``/tf``."""
-        scenario, life = self.scenario, STEP_NS
-        entities = [
-            fox.ego_entity(ego, ns, life, f"ego{suffix}"),
-            fox.boxes_entity(
-                scenario.tracks,
-                snapshot.x[:, 0],
-                snapshot.y[:, 0],
-                snapshot.heading[:, 0],
-                snapshot.valid[:, 0],
-                ns=ns,
-                lifetime_ns=life,
-            ),
-            fox.lights_entity(scenario.roadmap, scenario.lights, min(step, scenario.num_steps - 1), ns, life),
-            fox.path_entity(world_plan[:, :2], ns, life, f"plan{suffix}", PLAN_RGBA),
-            fox.path_entity(tracked[:, :2], ns, life, f"tracked{suffix}", TRACKED_RGBA),
-        ]
-        self._proto("/scene", SceneUpdate(entities=entities), ns)
-        self._proto("/tf", fox.ego_transform(ego, ns), ns)
-
-    def _images(self, event, step: int, ego: np.ndarray, snapshot: Tracks, info: Mapping[str, Any]) -> None:
-        every = self.recorder.camera_every
+        The entities never expire: the next tick replaces them (same ids), and the last tick's
+        stay up until the recording ends instead of vanishing 0.1 s after the drive stops.
+        """
         ns = step * STEP_NS
-        if every and self.plans % every == 0:
+        entities = viewer.ego_entities(ego, world_plan, tracked, ns, viewer.FOREVER)
+        entities += viewer.context_entities(self.scenario, snapshot, step, ns, viewer.FOREVER)
+        self._proto("/scene", viewer.in_scene_frame(SceneUpdate(entities=entities), self.origin), ns)
+        self._proto("/tf", viewer.ego_transform(ego, ns), ns)
+
+    def _write_frames(self) -> None:
+        """The held pseudo-mode frames in log-step order, one chunk per step.
+
+        Each step's ``/scene`` update lives until the next step's, the last one forever, so the
+        scene stays visible from the first frame to the end of the timeline.
+        """
+        events = sorted(self._pending, key=lambda e: e.state.step)  # stable: protocol order within a step
+        self._pending = []
+        groups = [list(g) for _, g in itertools.groupby(events, key=lambda e: e.state.step)]
+        times = [group[0].state.step * STEP_NS for group in groups]
+        for group, ns, lifetime in zip(groups, times, viewer.group_lifetimes(times), strict=True):
+            self._frame_step(group, ns, lifetime)
+            self.writer.flush()
+
+    def _frame_step(self, events: list, ns: int, lifetime: int) -> None:
+        """Every frame at one log step: their ``/rollout/frame`` messages, one ``/scene`` update, a transform each."""
+        entities = []
+        for event in events:
+            self._json("/rollout/frame", frame_dict(event), ns)
+            state: core.SimState = event.state
+            world_plan = to_world(event.frame.plan, state.ego_state[:3])
+            tracked = event.frame.states
+            entities += viewer.ego_entities(state.ego_state, world_plan, tracked, ns, lifetime, f"/{event.key}")
+            self.plans += 1
+        first: core.SimState = events[0].state  # the frames of one step see the same logged agents
+        entities += viewer.context_entities(self.scenario, first.agents[0], first.step, ns, lifetime)
+        self._proto("/scene", viewer.in_scene_frame(SceneUpdate(entities=entities), self.origin), ns)
+        for event in events:
+            self._proto("/tf", viewer.ego_transform(event.state.ego_state, ns, viewer.ego_frame(event.key)), ns)
+        for event in (e for e in events if e.key == "orig"):
+            # the t0 frame was always the first plan of the scene, so it always had a camera frame
+            state = event.state
+            info = dict(getattr(event.plan, "info", {}) or {})
+            self._images(event, state.step, state.ego_state, state.agents[0], info, bool(self.recorder.camera_every))
+
+    def _images(
+        self, event, step: int, ego: np.ndarray, snapshot: Tracks, info: Mapping[str, Any], camera: bool
+    ) -> None:
+        ns = step * STEP_NS
+        if camera:
             image = event.observation.camera
             if image is None:
                 image = self._render(step, ego, snapshot)
@@ -348,13 +378,32 @@ class SceneWriter:
         self._proto(topic, message, ns)
 
     def finish(self, result) -> Path:
-        """Write the scene's result, close the file and move it into place."""
+        """Write the held frames and the scene's result, close the file and move it into place."""
+        self._write_frames()
         end = max(self.scenario.num_steps, 1) * STEP_NS
         self._json("/rollout/result", result_dict(result), end)
         self.writer.finish()
         self.stream.close()
         os.replace(self.part, self.path)
         return self.path
+
+
+def frame_dict(event) -> dict[str, Any]:
+    """A pseudo-mode frame event as its ``/rollout/frame`` message."""
+    state: core.SimState = event.state
+    frame = event.frame
+    return {
+        "key": event.key,
+        "stage": event.stage,
+        "step": state.step,
+        "plan": frame.plan.tolist(),
+        "plan_info": jsonable(dict(getattr(event.plan, "info", {}) or {})),
+        "ego": state.ego_state.tolist(),
+        "epdms": float(frame.epdms),
+        "pdms": float(frame.pdms),
+        "subscores": {k: float(v) for k, v in frame.subscores.items()},
+        "observation": observation_dict(event.observation),
+    }
 
 
 def observation_dict(observation) -> dict[str, Any]:

@@ -1,8 +1,8 @@
 """Top-down renders of a recording: a GIF or MP4 animation, or a PNG summary (matplotlib).
 
 Each frame shows the map, the route, the lights, the agents and the ego at one tick, the plan in
-force (cyan) and its tracked 4 s (magenta), the driven path so far, the step's sub-scores and
-the latest camera frame as an inset.
+force (cyan) and its tracked 4 s (magenta), the driven path so far (closed loop), a legend of
+those, the scores x 100 (as the CLI's tables print them) and the latest camera frame as an inset.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,10 +21,19 @@ from metis_eval.recording.reader import Recording
 from metrics.scoring import simulate_from
 from scenarios.geometry import box_corners, rear_axle_to_center, to_world
 from scenarios.logs import Tracks
-from scenarios.plotting import AGENT_COLORS, LIGHT_COLORS, draw_map
-from scenarios.types import EGO, SIM_DT, AgentType
+from scenarios.plotting import AGENT_COLORS, AREA_COLORS, LIGHT_COLORS, draw_map
+from scenarios.types import EGO, SIM_DT, AgentType, LightState
 
 FORMATS = (".gif", ".mp4", ".png")
+# the driven path is near-black: red would read as a red light
+ROUTE_COLOR, DRIVEN_COLOR, TRACKED_COLOR, PLAN_COLOR, EGO_COLOR = "#2a9d8f", "#1b1b1b", "#d63aa8", "#12b5c9", "#f2d41c"
+FIGSIZE, DPI = (9.0, 6.0), 90
+# Figure fractions (left, bottom, width, height). The top-down view is square in inches
+# (5.4 x 5.4 of 9 x 6) with a margin on every side, so its frame and title are never clipped.
+MAP_RECT = (0.015, 0.02, 0.6, 0.9)
+CAMERA_RECT = (0.64, 0.6, 0.35, 0.34)
+SCORES_RECT = (0.64, 0.31, 0.35, 0.28)
+LEGEND_ANCHOR = (0.64, 0.01, 0.35, 0.29)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +48,8 @@ class Tick:
         plan: (8, 2) the plan in force, world frame.
         tracked: (41, 2) the plan as tracked, world frame.
         driven: (n, 2) the ego path so far.
-        scores: The plan's sub-scores.
+        scores: The plan's sub-scores (fractions; pseudo: the frame's, closed loop: the step's).
+        epdms: The frame's EPDMS (pseudo mode), None in closed loop.
     """
 
     step: int
@@ -49,17 +60,28 @@ class Tick:
     tracked: np.ndarray
     driven: np.ndarray
     scores: dict[str, float]
+    epdms: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Canvas:
+    """The figure a render draws on, and its panels."""
+
+    fig: Any
+    ax: Any
+    inset: Any
+    text: Any
 
 
 def ticks(recording: Recording) -> list[Tick]:
-    """Frames to draw: every driven tick (closed loop) or every scored frame (pseudo)."""
+    """Frames to draw: every driven tick (closed loop) or every scored frame (pseudo), in time order."""
     out: list[Tick] = []
     if recording.mode == "pseudo":
         for f in recording.frames:
             tracked = simulate_from(f.ego, f.plan, logged_start=True)[:, :2]
             agents = recording.scenario.tracks.at(f.step)
             plan = to_world(f.plan, f.ego[:3])[:, :2]
-            out.append(Tick(f.step, f.key, f.ego, agents, plan, tracked, f.ego[None, :2], f.subscores))
+            out.append(Tick(f.step, f.key, f.ego, agents, plan, tracked, f.ego[None, :2], f.subscores, f.epdms))
         return out
     driven = [s.ego[None, :2] for s in recording.stages[:1]]
     for s in recording.steps:
@@ -95,7 +117,6 @@ def render(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib import animation
 
     out = Path(out)
     if out.suffix not in FORMATS:
@@ -106,31 +127,151 @@ def render(
     if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise ValueError(f"{out}: writing .mp4 needs ffmpeg on PATH; write a .gif instead")
     images = _camera_frames(recording)
-    fig = plt.figure(figsize=(9, 6), dpi=90)
-    ax = fig.add_axes((0.0, 0.0, 0.66, 0.92))
-    inset = fig.add_axes((0.67, 0.45, 0.32, 0.48))
-    text = fig.add_axes((0.67, 0.0, 0.32, 0.44))
-    draw_map(ax, recording.scenario)
-    route = recording.scenario.route.centerline
-    ax.plot(route[:, 0], route[:, 1], color="#2a9d8f", lw=1.2, alpha=0.5, zorder=2)
-    ax.set_aspect("equal")
-    ax.set_xticks([]), ax.set_yticks([])
+    canvas = new_canvas(recording)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix == ".png":
-        # pseudo mode: the t0 plan; closed loop: the last tick with the whole driven path
-        shown = frames[0] if recording.mode == "pseudo" else frames[-1]
-        _draw(fig, ax, inset, text, recording, shown, images, radius, summary=frames)
-        fig.savefig(out)
+        draw(canvas, recording, summary_tick(recording, frames), images, radius, summary=frames)
+        canvas.fig.savefig(out)
     else:
-        writer = animation.PillowWriter(fps=fps) if out.suffix == ".gif" else animation.FFMpegWriter(fps=fps)
-        with writer.saving(fig, str(out), dpi=90):
-            for i, tick in enumerate(frames):
-                _draw(fig, ax, inset, text, recording, tick, images, radius)
-                writer.grab_frame()
-                if progress is not None:
-                    progress(i + 1, len(frames))
-    plt.close(fig)
+        _animate(canvas, recording, frames, images, radius, out, fps, progress)
+    plt.close(canvas.fig)
     return out
+
+
+def _animate(canvas: Canvas, recording: Recording, frames, images, radius: float, out: Path, fps: int, progress):
+    """Every tick as one frame of a GIF (shared palette) or an MP4 (ffmpeg)."""
+    from matplotlib import animation
+
+    def each_frame(grab: Callable[[], None]) -> None:
+        for i, tick in enumerate(frames):
+            draw(canvas, recording, tick, images, radius)
+            grab()
+            if progress is not None:
+                progress(i + 1, len(frames))
+
+    if out.suffix == ".gif":
+        gif = GifFrames(canvas.fig)
+        each_frame(gif.grab)
+        gif.save(out, fps)
+        return
+    writer = animation.FFMpegWriter(fps=fps)
+    with writer.saving(canvas.fig, str(out), dpi=DPI):
+        each_frame(writer.grab_frame)
+
+
+class GifFrames:
+    """GIF frames on one shared palette: every colour the drawing uses exactly, an adaptive rest.
+
+    Pillow gives each frame its own median-cut palette, which drops colours few pixels have: on
+    some frames a pedestrian, and its legend swatch, came out in the ego's yellow. The adaptive
+    part is taken from a sample of all frames, so the camera inset keeps its colours too.
+    """
+
+    SAMPLE = 8
+
+    def __init__(self, fig) -> None:
+        self.fig = fig
+        self.frames: list = []
+
+    def grab(self) -> None:
+        """Add the figure as it is drawn now."""
+        from PIL import Image
+
+        buffer = io.BytesIO()
+        self.fig.savefig(buffer, format="rgba", dpi=DPI)
+        size = (round(self.fig.get_figwidth() * DPI), round(self.fig.get_figheight() * DPI))
+        self.frames.append(Image.frombuffer("RGBA", size, buffer.getbuffer(), "raw", "RGBA", 0, 1).convert("RGB"))
+
+    def save(self, out: Path, fps: int) -> None:
+        """Write the frames as a looping GIF."""
+        from PIL import Image
+
+        sample = self.frames[:: max(1, len(self.frames) // self.SAMPLE)]
+        width, height = sample[0].size
+        mosaic = Image.new("RGB", (width, height * len(sample)))
+        for i, frame in enumerate(sample):
+            mosaic.paste(frame, (0, i * height))
+        palette = _palette(mosaic)
+        frames = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in self.frames]
+        frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+
+
+def _palette(image):
+    """A 256-colour palette: the drawing's colours first, then the image's commonest others."""
+    from PIL import Image, ImageColor
+
+    colors = [EGO_COLOR, PLAN_COLOR, TRACKED_COLOR, DRIVEN_COLOR, ROUTE_COLOR, "#ffffff", "#000000"]
+    colors += [*AGENT_COLORS.values(), *LIGHT_COLORS.values(), *AREA_COLORS.values()]
+    exact = list(dict.fromkeys(ImageColor.getrgb(c)[:3] for c in colors))
+    rest = image.quantize(colors=256 - len(exact), method=Image.Quantize.MEDIANCUT).getpalette() or []
+    flat = [v for rgb in exact for v in rgb] + rest[: 3 * (256 - len(exact))]
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(flat + [0] * (768 - len(flat)))
+    return palette
+
+
+def summary_tick(recording: Recording, frames: list[Tick]) -> Tick:
+    """The tick a PNG shows: pseudo mode the t0 frame (``orig``), closed loop the last tick."""
+    if recording.mode == "pseudo":
+        return next((t for t in frames if t.label == "orig"), frames[0])
+    return frames[-1]
+
+
+def new_canvas(recording: Recording) -> Canvas:
+    """A figure with the static parts drawn: map, route and the legend."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=FIGSIZE, dpi=DPI)
+    ax = fig.add_axes(MAP_RECT)
+    inset = fig.add_axes(CAMERA_RECT)
+    text = fig.add_axes(SCORES_RECT)
+    draw_map(ax, recording.scenario)
+    route = recording.scenario.route.centerline
+    ax.plot(route[:, 0], route[:, 1], color=ROUTE_COLOR, lw=1.2, alpha=0.5, zorder=2)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xticks([]), ax.set_yticks([])
+    _legend(fig, recording)
+    return Canvas(fig, ax, inset, text)
+
+
+def legend_entries(recording: Recording) -> list[tuple[str, dict]]:
+    """(label, style) of every line and colour a frame draws; the driven path only in closed loop."""
+    plan = "plan (one-shot, 4 s)" if recording.mode == "pseudo" else "plan in force (4 s)"
+    entries = [
+        ("ego", {"patch": EGO_COLOR}),
+        (plan, {"line": PLAN_COLOR, "marker": "o"}),
+        ("plan as tracked", {"line": TRACKED_COLOR}),
+    ]
+    if recording.mode != "pseudo":
+        entries.append(("driven so far", {"line": DRIVEN_COLOR}))
+    entries.append(("route", {"line": ROUTE_COLOR, "alpha": 0.5}))
+    for kind in (AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.BICYCLE, AgentType.STATIC):
+        entries.append((kind.name.lower(), {"patch": AGENT_COLORS[kind]}))
+    for state in (LightState.GREEN, LightState.YELLOW, LightState.RED):
+        entries.append((f"stop line, {state.name.lower()} light", {"line": LIGHT_COLORS[state], "lw": 3}))
+    return entries
+
+
+def _legend(fig, recording: Recording) -> None:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = []
+    for label, style in legend_entries(recording):
+        if "patch" in style:
+            handles.append(Patch(facecolor=style["patch"], edgecolor="k", lw=0.5, label=label))
+        else:
+            line = {"color": style["line"], "lw": style.get("lw", 1.5), "alpha": style.get("alpha", 1.0)}
+            handles.append(Line2D([], [], marker=style.get("marker"), ms=3, label=label, **line))
+    fig.legend(
+        handles=handles,
+        loc="lower left",
+        bbox_to_anchor=LEGEND_ANCHOR,
+        mode="expand",
+        ncol=2,
+        fontsize=6.5,
+        frameon=False,
+    )
 
 
 def _camera_frames(recording: Recording) -> list[tuple[int, np.ndarray]]:
@@ -139,7 +280,9 @@ def _camera_frames(recording: Recording) -> list[tuple[int, np.ndarray]]:
     return [(ns, np.asarray(Image.open(io.BytesIO(data)))) for ns, data in recording.images]
 
 
-def _draw(fig, ax, inset, text, recording: Recording, tick: Tick, images, radius: float, summary=None) -> None:
+def draw(canvas: Canvas, recording: Recording, tick: Tick, images, radius: float, summary=None) -> None:
+    """Draw one tick (or, with ``summary``, every driven path) over the canvas's static parts."""
+    ax = canvas.ax
     for artist in [a for a in [*ax.patches, *ax.lines] if a.get_gid() == "dynamic"]:
         artist.remove()
     scenario = recording.scenario
@@ -150,12 +293,12 @@ def _draw(fig, ax, inset, text, recording: Recording, tick: Tick, images, radius
     _boxes(ax, scenario.tracks, tick.agents)
     center = rear_axle_to_center(tick.ego, EGO.rear_axle_to_center)
     box = box_corners(center[0], center[1], tick.ego[2], EGO.length, EGO.width)
-    ax.fill(box[:, 0], box[:, 1], color="#f2d41c", ec="k", lw=0.8, zorder=6, gid="dynamic")
-    paths = [s.driven for s in summary] if summary else [tick.driven]
-    for path in paths:
-        ax.plot(path[:, 0], path[:, 1], color="#d62828", lw=1.5, zorder=5, gid="dynamic")
-    ax.plot(tick.tracked[:, 0], tick.tracked[:, 1], color="#d63aa8", lw=1.2, zorder=7, gid="dynamic")
-    ax.plot(tick.plan[:, 0], tick.plan[:, 1], "o-", color="#12b5c9", ms=2.5, lw=1.2, zorder=8, gid="dynamic")
+    ax.fill(box[:, 0], box[:, 1], color=EGO_COLOR, ec="k", lw=0.8, zorder=6, gid="dynamic")
+    if recording.mode != "pseudo":
+        for path in [s.driven for s in summary] if summary else [tick.driven]:
+            ax.plot(path[:, 0], path[:, 1], color=DRIVEN_COLOR, lw=1.5, zorder=5, gid="dynamic")
+    ax.plot(tick.tracked[:, 0], tick.tracked[:, 1], color=TRACKED_COLOR, lw=1.2, zorder=7, gid="dynamic")
+    ax.plot(tick.plan[:, 0], tick.plan[:, 1], "o-", color=PLAN_COLOR, ms=2.5, lw=1.2, zorder=8, gid="dynamic")
     ax.set_xlim(tick.ego[0] - radius, tick.ego[0] + radius)
     ax.set_ylim(tick.ego[1] - radius, tick.ego[1] + radius)
     header = recording.header
@@ -163,8 +306,8 @@ def _draw(fig, ax, inset, text, recording: Recording, tick: Tick, images, radius
     ax.set_title(
         f"{header['scene_id']}  {header['agent']}  {header['mode']}  t={time_s:+.1f} s  [{tick.label}]", fontsize=8
     )
-    _inset(inset, images, tick.step)
-    _scores(text, recording, tick)
+    _inset(canvas.inset, images, tick.step)
+    _scores(canvas.text, recording, tick)
 
 
 def _boxes(ax, tracks, agents: Tracks) -> None:
@@ -191,12 +334,26 @@ def _inset(inset, images, step: int) -> None:
         inset.set_title("front camera", fontsize=8)
 
 
+def score_lines(recording: Recording, tick: Tick) -> list[str]:
+    """The score panel's text, x 100 like the CLI's tables."""
+    if recording.mode == "pseudo":
+        lines = [f"frame {tick.label}, plan (one-shot), x100:"]
+        if tick.epdms is not None:
+            lines.append(f"  EPDMS {100 * tick.epdms:5.1f}")
+    elif tick.scores:
+        lines = [f"{tick.label}, this plan's step scores, x100:"]
+    else:
+        lines = [f"{tick.label}: step scores not recorded", "  (metis-eval score --step-scores)"]
+    cells = [f"{k.upper():4s} {100 * v:5.1f}" for k, v in tick.scores.items()]
+    lines += ["  " + "   ".join(cells[i : i + 2]) for i in range(0, len(cells), 2)]  # two a line: it fits
+    result = recording.result
+    if result is not None:
+        lines.append(f"scene: {result['outcome']}  EPDMS {100 * result['epdms']:.1f}")
+        lines += [f"  stage {s['stage']}: EPDMS {100 * s['epdms']:.1f}" for s in result["stages"]]
+    return lines
+
+
 def _scores(text, recording: Recording, tick: Tick) -> None:
     text.clear()
     text.axis("off")
-    lines = ["plan (one-shot):"] + [f"  {k:4s} {v:.2f}" for k, v in tick.scores.items()]
-    result = recording.result
-    if result is not None:
-        lines.append(f"scene: {result['outcome']}  EPDMS {result['epdms']:.3f}")
-        lines += [f"  stage {s['stage']}: EPDMS {s['epdms']:.3f}" for s in result["stages"]]
-    text.text(0.02, 0.98, "\n".join(lines), va="top", family="monospace", fontsize=7)
+    text.text(0.02, 0.98, "\n".join(score_lines(recording, tick)), va="top", family="monospace", fontsize=7)
