@@ -1,5 +1,10 @@
 """Leaderboard reports: markdown, CSV, JSON and a self-contained HTML page with plots.
 
+The HTML page (offline: CSS and JavaScript inline) sorts its tables by any column, explains
+the abbreviations, shows EPDMS per scenario type and per scene as heatmaps that print their
+values, and links every entry's run report, every scene page and ``compare.html`` (one scene of
+two entries side by side).
+
 Values are fractions in the JSON and CSV and x 100 in the tables (as the paper prints them).
 The best value of each column is bold among rows that do not use an oracle; oracle best-of-N
 rows are marked with a dagger, as the paper marks privileged selection.
@@ -12,11 +17,17 @@ import csv
 import html
 import io
 import json
+import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from metis_eval.recording.recorder import safe_name
+from metis_eval.report import REPORT_NAME, scene_page_name, write_run_report
+from metis_eval.report import html as rh
+from metis_eval.report.compare import COMPARE_NAME, write_compare_page
 from metis_eval.rollout import HEADLINE
+from metis_eval.runs.store import DB_NAME, ResultStore, SceneRow
 
 ORACLE_MARK = "\u2020"
 COLUMNS = ("epdms", "pdms", *HEADLINE, "stage1", "stage2")
@@ -161,46 +172,171 @@ def plots(cells: Sequence[dict[str, Any]]) -> list[tuple[str, str]]:
         axes[1].set_xticks(np.arange(len(HEADLINE)) + 0.4 - width / 2, [k.upper() for k in HEADLINE])
         axes[1].set_ylabel("sub-score (stage 1)")
         axes[1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=4)
-        kinds = sorted({k for c in rows for k in c["summary"]["by_type"]})
-        grid = np.array([[100 * c["summary"]["by_type"].get(k, {}).get("epdms", np.nan) for k in kinds] for c in rows])
-        image = axes[2].imshow(grid, aspect="auto", cmap="viridis", vmin=0, vmax=100)
-        axes[2].set_xticks(range(len(kinds)), kinds, rotation=45, ha="right", fontsize=7)
-        axes[2].set_yticks(range(len(rows)), names, fontsize=7)
-        axes[2].set_title("EPDMS per scenario type", fontsize=9)
-        fig.colorbar(image, ax=axes[2])
+        _type_axis(fig, axes[2], rows, names)
         fig.suptitle(heading(suite, rows))
         out.append((heading(suite, rows), _png(fig)))
         plt.close(fig)
     return out
 
 
-def _html_cells(row: list[tuple[str, bool]]) -> str:
-    texts = [f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in row]
-    merged = [texts[0], f"{texts[1]} {texts[2]}", *texts[3:]]
-    return "<tr>" + "".join(f"<td>{t}</td>" for t in merged) + "</tr>"
+def _type_axis(fig, ax, rows: Sequence[dict[str, Any]], names: list[str]) -> None:
+    """EPDMS per scenario type as an image whose cells print their values, with a labelled colour bar."""
+    import numpy as np
+
+    kinds = sorted({k for c in rows for k in c["summary"]["by_type"]})
+    grid = np.array([[100 * c["summary"]["by_type"].get(k, {}).get("epdms", np.nan) for k in kinds] for c in rows])
+    image = ax.imshow(grid, aspect="auto", cmap="viridis", vmin=0, vmax=100)
+    for (i, j), value in np.ndenumerate(grid):
+        if np.isfinite(value):  # dark text on the light end of viridis, light text on the dark end
+            ax.text(j, i, f"{value:.0f}", ha="center", va="center", fontsize=7, color="k" if value > 55 else "w")
+    ax.set_xticks(range(len(kinds)), kinds, rotation=45, ha="right", fontsize=7)
+    ax.set_yticks(range(len(rows)), names, fontsize=7)
+    ax.set_title("EPDMS per scenario type", fontsize=9)
+    fig.colorbar(image, ax=ax).set_label("EPDMS x 100 (0 worst, 100 best)", fontsize=8)
 
 
-STYLE = (
-    "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;font-size:13px}"
-    "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}td:first-child{text-align:left}"
-    "img{max-width:100%}"
-)
+def _html_row(cell: dict[str, Any], best: dict[str, float]) -> str:
+    """A table row: the entry (linking to its run report), then each column with its sort value."""
+    texts = [f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in table_row(cell, best)]
+    values = cell_values(cell)
+    link = f'<a href="{html.escape(_run_href(cell))}">{texts[0]}</a>'
+    keys = ["epdms", "pdms", None, *HEADLINE, "stage1", "stage2"]
+    numbers = [values.get(k) if k else cell["summary"]["coverage"] for k in keys]
+    cells = [f'<td data-v="{html.escape(cell["entry"])}">{link}</td>']
+    cells.append(f'<td data-v="{rh.sort_key(numbers[0])}">{texts[1]} {texts[2]}</td>')
+    cells += [f'<td data-v="{rh.sort_key(v)}">{t}</td>' for t, v in zip(texts[3:], numbers[1:], strict=True)]
+    return "<tr>" + "".join(cells) + "</tr>"
 
 
-def write_html(path: Path, name: str, cells: Sequence[dict[str, Any]]) -> None:
-    """A self-contained page: the tables, the notes and the plots inline."""
-    body = [f"<h1>{html.escape(name)}</h1>"]
-    for (suite, _), rows in groups(cells).items():
+def _entry_dir(cell: dict[str, Any]) -> str:
+    """An entry's run directory relative to the leaderboard's (as ``Leaderboard.entry_dir`` names it)."""
+    return safe_name(cell["entry"])
+
+
+def _run_href(cell: dict[str, Any]) -> str:
+    return f"{_entry_dir(cell)}/{REPORT_NAME}#run-{cell['config_hash'][:12]}"
+
+
+STYLE = "img.plot{max-width:100%}"
+
+
+def _scene_rows(out: Path, cell: dict[str, Any]) -> dict[str, SceneRow]:
+    """A cell's rows by scene id, read from its entry's results store ({} if there is none or it cannot be read)."""
+    run_dir = out / _entry_dir(cell)
+    if not (run_dir / DB_NAME).is_file():
+        return {}
+    try:
+        with ResultStore(run_dir) as store:
+            return {r.scene_id: r for r in store.rows(cell["config_hash"], check=False)}
+    except (OSError, ValueError, sqlite3.Error):  # e.g. a store of another schema version: the table says "-"
+        return {}
+
+
+def _type_heatmap(rows: Sequence[dict[str, Any]], index: int) -> str:
+    """Entries x scenario types: EPDMS per type, each cell printing its value."""
+    kinds = sorted({k for c in rows for k in c["summary"]["by_type"]})
+    grid = [(_label(c), [c["summary"]["by_type"].get(k, {}).get("epdms") for k in kinds]) for c in rows]
+    return rh.heatmap("entry", kinds, grid, label="EPDMS x 100 per scenario type", table_id=f"types-{index}")
+
+
+def _scenes_section(out: Path, rows: Sequence[dict[str, Any]], index: int) -> tuple[str, dict[str, Any]]:
+    """The group's scenes (EPDMS per entry, links to each scene page and to the comparison).
+
+    Returns:
+        (the HTML, the group's entry for ``compare.html``).
+    """
+    stored = [_scene_rows(out, c) for c in rows]
+    scene_ids = sorted({s for by_id in stored for s in by_id})
+    table_id = f"scenes-{index}"
+    body, compare = [], []
+    for number, scene_id in enumerate(scene_ids):
+        found = [by_id.get(scene_id) for by_id in stored]
+        kind = next(r.scenario_type for r in found if r is not None)
+        pages = [_page(c, r) for c, r in zip(rows, found, strict=True)]
+        scores = [f"{100 * r.epdms:.1f} ({r.outcome})" if r is not None else "not run" for r in found]
+        compare.append({"id": scene_id, "type": kind, "pages": pages, "scores": scores})
+        cells = [rh.cell(scene_id), rh.cell(kind)]
+        cells += [_scene_cell(r, p) for r, p in zip(found, pages, strict=True)]
+        pair = f"cell={index}&amp;scene={number}&amp;a=0&amp;b={min(1, len(rows) - 1)}"
+        link = f'<a href="{COMPARE_NAME}#{pair}">compare</a>'
+        cells.append(rh.cell(link, "", raw=True))
+        body.append(f'<tr data-type="{html.escape(kind)}">{"".join(cells)}</tr>')
+    headers = ["scene", "type", *[_label(c) for c in rows], "side by side"]
+    filters = rh.filter_bar(table_id, [("type", "scenario type", sorted({s["type"] for s in compare}))])
+    grid = rh.table(headers, body, table_id=table_id)
+    entry = {"label": heading(rows[0]["suite"], rows), "mode": rows[0]["mode"], "entries": [_label(c) for c in rows]}
+    return filters + grid + rh.colour_bar("scene EPDMS x 100"), entry | {"scenes": compare}
+
+
+def _page(cell: dict[str, Any], row: SceneRow | None) -> str | None:
+    """A scene page's path relative to the leaderboard directory, if it was written."""
+    name = scene_page_name(row.recording) if row is not None and row.recording else None
+    return f"{_entry_dir(cell)}/{name}" if name else None
+
+
+def _scene_cell(row: SceneRow | None, page: str | None) -> str:
+    if row is None:
+        return '<td data-v="" class="muted">-</td>'
+    text = rh.pct(row.epdms) + ("" if row.outcome == "scored" else f" ({html.escape(row.outcome)})")
+    if page:
+        text = f'<a href="{html.escape(page)}" style="color:inherit">{text}</a>'
+    tip = f"{row.outcome}: {row.error}" if row.error else row.outcome
+    style = rh.heat_style(row.epdms)
+    return f'<td class="heat" style="{style}" data-v="{rh.sort_key(row.epdms)}" title="{html.escape(tip)}">{text}</td>'
+
+
+def write_html(
+    path: Path, name: str, cells: Sequence[dict[str, Any]], problems: Sequence[str] = ()
+) -> list[dict[str, Any]]:
+    """A self-contained page: sortable tables, heatmaps, every scene, the plots and the notes inline.
+
+    Args:
+        path: Where the page goes (entries' run directories are next to it).
+        name: The leaderboard's title.
+        cells: The cells (``run_leaderboard``'s JSON data).
+        problems: Lines to show at the top (e.g. an entry's run report that could not be written).
+
+    Returns:
+        Per suite and mode, what ``compare.html`` offers (entries and scenes with their pages).
+    """
+    out, compare = path.parent, []
+    figures = plots(cells)
+    body = [f"<h1>{html.escape(name)}</h1>", _contents(cells), rh.abbreviations()]
+    body += [f'<p class="outcome-fail">{html.escape(p)}</p>' for p in problems]
+    for index, ((suite, _), rows) in enumerate(groups(cells).items()):
         best = _best(rows)
-        body.append(f"<h2>{html.escape(heading(suite, rows))}</h2><table>")
-        body.append("<tr>" + "".join(f"<th>{h}</th>" for h in HEADER) + "</tr>")
-        body += [_html_cells(table_row(c, best)) for c in rows]
-        body.append("</table>")
+        title = heading(suite, rows)
+        body.append(f'<h2 id="group-{index}">{html.escape(title)}</h2>')
+        rows_html = [_html_row(c, best) for c in rows]
+        body.append(rh.table(HEADER, rows_html, table_id=f"board-{index}", titles=rh.column_titles()))
+        body += ["<h3>EPDMS per scenario type</h3>", _type_heatmap(rows, index), "<h3>Scenes</h3>"]
+        scenes, entry = _scenes_section(out, rows, index)
+        body.append(scenes)
+        compare.append(entry)
+        if index < len(figures):
+            image = f"data:image/png;base64,{figures[index][1]}"
+            body.append(
+                f'<figure><img class="plot" alt="{html.escape(title)}" src="{image}"/>'
+                f"<figcaption>{html.escape(title)}: EPDMS with 95% intervals, sub-scores, EPDMS per type"
+                "</figcaption></figure>"
+            )
     body += [f"<p>{html.escape(line.strip())}</p>" for line in _notes(cells)]
-    for caption, data in plots(cells):
-        body.append(f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}"/></figure>')
-    head = f"<meta charset='utf-8'><title>{html.escape(name)}</title><style>{STYLE}</style>"
-    path.write_text(f"<!doctype html><html><head>{head}</head><body>{''.join(body)}</body></html>")
+    body.append(rh.foxglove_note())
+    path.write_text(rh.page(name, "".join(body), css=STYLE), encoding="utf-8")
+    return compare
+
+
+def _contents(cells: Sequence[dict[str, Any]]) -> str:
+    links = [
+        f'<a href="#group-{i}">{html.escape(heading(suite, rows))}</a>'
+        for i, ((suite, _), rows) in enumerate(groups(cells).items())
+    ]
+    entries = {c["entry"]: _entry_dir(c) for c in cells}
+    reports = [f'<a href="{html.escape(d)}/{REPORT_NAME}">{html.escape(e)}</a>' for e, d in entries.items()]
+    return (
+        f'<p>Tables: {" · ".join(links)} · <a href="{COMPARE_NAME}">two entries side by side</a></p>'
+        f"<p>Run reports (every scene, playable): {' · '.join(reports)}</p>"
+    )
 
 
 def write_reports(out: Path, name: str, cells: Sequence[dict[str, Any]]) -> dict[str, Path]:
@@ -210,5 +346,13 @@ def write_reports(out: Path, name: str, cells: Sequence[dict[str, Any]]) -> dict
     paths["md"].write_text(markdown(name, cells))
     write_csv(paths["csv"], cells)
     paths["json"].write_text(json.dumps({"name": name, "cells": list(cells)}, indent=1, sort_keys=True))
-    write_html(paths["html"], name, cells)
+    problems = []
+    for run_dir in dict.fromkeys(out / _entry_dir(c) for c in cells):
+        if (run_dir / DB_NAME).is_file():  # each entry's report.html and scene pages, which this page links
+            try:
+                write_run_report(run_dir)
+            except (OSError, ValueError, sqlite3.Error) as err:  # the tables stand without it: say so on the page
+                problems.append(f"{run_dir.name}/{REPORT_NAME} not written: {err}")
+    compare = write_html(paths["html"], name, cells, problems)
+    write_compare_page(out, name, compare)
     return paths
