@@ -10,13 +10,5 @@ from agents.registry import AGENTS
 AGENTS.register("constant_velocity", ConstantVelocityAgent)
 AGENTS.register("human", HumanAgent)
 AGENTS.register("pdm_closed", PdmClosedAgent)
-
-
-def _metis(**options):
-    """The Metis agent; imported on first use so the registry does not pay for torch."""
-    from agents.metis.agent import MetisAgent
-
-    return MetisAgent(**options)
-
-
-AGENTS.register("metis", _metis)
+# By name, imported on first use: the registry (and every CLI command) must not pay for torch.
+AGENTS.register("metis", "agents.metis.agent:MetisAgent")

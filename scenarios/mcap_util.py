@@ -28,12 +28,15 @@ class McapFileError(ValueError):
     Attributes:
         path: The file.
         problem: What is wrong, in words.
+        truncated: The file ends early (no footer or summary), so a tolerant reader can still
+            recover its complete chunks; commands that have one say so (``replay --tolerant``).
     """
 
-    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+    def __init__(self, path: str | os.PathLike, problem: str, truncated: bool = False) -> None:
         super().__init__(f"{path}: {problem}")
         self.path = Path(path)
         self.problem = problem
+        self.truncated = truncated
 
 
 def json_bytes(data: Any) -> bytes:
@@ -73,10 +76,11 @@ def check_container(path: str | os.PathLike) -> int:
         if head != MCAP_MAGIC:
             raise McapFileError(path, f"not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)")
         if size < 2 * len(MCAP_MAGIC):
-            raise McapFileError(path, f"truncated MCAP file ({size} bytes, no footer)")
+            raise McapFileError(path, f"truncated MCAP file ({size} bytes, no footer)", truncated=True)
         f.seek(size - len(MCAP_MAGIC))
         if f.read() != MCAP_MAGIC:
-            raise McapFileError(path, f"truncated MCAP file ({size} bytes): it does not end with the footer magic")
+            problem = f"truncated MCAP file ({size} bytes): it does not end with the footer magic"
+            raise McapFileError(path, problem, truncated=True)
     return size
 
 
@@ -105,7 +109,7 @@ def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMe
             reader = SeekingReader(f)
             summary = reader.get_summary()
             if summary is None:
-                raise McapFileError(path, "MCAP file has no summary section (not closed by its writer)")
+                raise McapFileError(path, "MCAP file has no summary section (not closed by its writer)", truncated=True)
             topics = {ch.topic: _schema_name(summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()}
             messages = [
                 RawMessage(channel.topic, _schema_name(schema), message.log_time, message.data)

@@ -19,7 +19,6 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from scenarios.generation.generate import GENERATOR_VERSION, SceneRejected, generate_scene
 from scenarios.mcap_io import FORMAT_VERSION, read_scenario, write_scenario
 from scenarios.scenario import Scenario
 from scenarios.types import ScenarioType
@@ -163,6 +162,10 @@ class SceneRecord:
 
 
 def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
+    # Imported here: the generator pulls in highway-env (over a second), and listing or loading
+    # suites (`metis-eval scenarios list`, every scoring run) never generates.
+    from scenarios.generation.generate import SceneRejected, generate_scene
+
     rejected = []
     for attempt in range(MAX_ATTEMPTS):
         seed = spec.scene_seed(index, attempt)
@@ -241,6 +244,8 @@ def generate_suite(
 
 def write_manifest(spec: SuiteSpec, records: list[SceneRecord], root: Path) -> Path:
     """Write ``manifest.json`` (deterministic: no timestamps, sorted rows)."""
+    from scenarios.generation.generate import GENERATOR_VERSION
+
     manifest = {
         "suite": spec.name,
         "description": spec.description,

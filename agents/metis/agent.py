@@ -23,8 +23,9 @@ class MetisAgent(BaseAgent):
         checkpoint: Checkpoint directory (default: the shipped tiny checkpoint).
         steps: Euler denoising steps K (the paper's 10; 2 is its fast setting).
         num_samples: Plans sampled per observation (best-of-N when above 1).
-        selection: Best-of-N rule, one of ``SELECTIONS``. ``oracle_ade`` reads the logged expert
-            (so the agent asks for the privileged sensor) and its name and every plan say "oracle".
+        selection: Best-of-N rule: ``medoid`` (the consensus sample) or
+            ``oracle_ade``, which reads the logged expert (so the agent asks for the privileged
+            sensor) and its name and every plan say "oracle".
         with_video: Denoise future frames with the actions (slower; needed for ``joint`` models).
         cache: Reuse the current frame's keys and values across denoising steps.
         seed: Noise seed. An observation's noise depends only on (seed, scene): independent of

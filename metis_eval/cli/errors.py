@@ -3,16 +3,22 @@
 Messages carry data (paths, scene ids, agent names, exception text), so they are printed as
 ``rich.text.Text``, never parsed as console markup: a ``[/]`` in an error must not crash the
 command, and a ``[step 5]`` must not vanish.
+
+A command run with ``--format json`` (:data:`FormatOption`) also reports its failure on stdout,
+as one JSON object ``{"error": "..."}``, unless it already printed its JSON result: a script
+reading stdout always gets exactly one JSON document.
 """
 
 from __future__ import annotations
 
+import contextvars
+import json
 import os
 import re
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -25,14 +31,50 @@ console = Console(stderr=True, soft_wrap=True)
 SIM_ERROR = "sim_error"
 
 
+FORMATS = ("table", "json")
+# What this invocation asked for and printed: set by the --format callback and cleared when the
+# command's context closes, so one command's --format never leaks into the next command run in
+# the same process (tests, CliRunner).
+_OUTPUT: contextvars.ContextVar[dict[str, bool] | None] = contextvars.ContextVar("metis_eval_output", default=None)
+
+
+def one_of(values: Sequence[str]) -> str:
+    """Choices as a message lists them: ``a``, ``a or b``, ``a, b or c`` (never a tuple's repr)."""
+    values = [str(v) for v in values]
+    return " or ".join(values) if len(values) < 3 else f"{', '.join(values[:-1])} or {values[-1]}"
+
+
+def _check_format(ctx: typer.Context, value: str) -> str:
+    """The ``--format`` callback: refuse anything but table or json, and remember json for :func:`fail`."""
+    _OUTPUT.set({"json": value == "json", "printed": False})
+    ctx.call_on_close(lambda: _OUTPUT.set(None))
+    if value not in FORMATS:
+        fail(f"--format {value}: expected {one_of(FORMATS)}")
+    return value
+
+
+FormatOption = Annotated[str, typer.Option(help="table or json.", callback=_check_format)]
+
+
+def print_json(data: Any) -> None:
+    """Print a command's JSON result on stdout (after it, :func:`fail` adds no second document)."""
+    state = _OUTPUT.get()
+    if state is not None:
+        state["printed"] = True
+    typer.echo(json.dumps(data, indent=1))
+
+
+def _folded(message: str) -> str:
+    return " ".join(part.strip() for part in str(message).splitlines() if part.strip())
+
+
 def error_line(message: str) -> None:
     """Print ``error: <message>`` on stderr as exactly one line (newlines in the message are folded)."""
-    folded = " ".join(part.strip() for part in str(message).splitlines() if part.strip())
-    console.print(Text.assemble(("error:", "bold red"), " ", folded))
+    console.print(Text.assemble(("error:", "bold red"), " ", _folded(message)))
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    """Print one error line (:func:`error_line`) and exit.
+    """Print one error line (:func:`error_line`), and ``{"error": ...}`` on stdout under ``--format json``; exit.
 
     Args:
         message: What was wrong: the option or file, what was expected and what was found.
@@ -42,6 +84,9 @@ def fail(message: str, code: int = 2) -> NoReturn:
         typer.Exit: Always.
     """
     error_line(message)
+    state = _OUTPUT.get()
+    if state is not None and state["json"] and not state["printed"]:
+        print_json({"error": _folded(message)})
     raise typer.Exit(code)
 
 
@@ -138,6 +183,10 @@ def build_error(err: Exception, config: Any, where: Callable[[str], str], subjec
             ``--checkpoint /x`` on the command line, ``entries[1].options.steps`` in a config.
         subject: What any other failure is about (prefixed to its message), e.g. the entry.
     """
+    from agents.registry import AgentOptionError
+
+    if isinstance(err, AgentOptionError):  # refused before the constructor ran; the message says why
+        return f"{where(err.key)}: {err}"
     given = (["checkpoint"] if config.checkpoint is not None else []) + [key for key, _ in config.agent_options]
     key = rejected_keyword(err, given) if isinstance(err, TypeError) else None
     if key is not None:

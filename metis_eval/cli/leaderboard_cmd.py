@@ -1,10 +1,14 @@
-"""``metis-eval leaderboard CONFIG.toml``."""
+"""``metis-eval leaderboard CONFIG.toml``.
+
+``metis_eval.leaderboard`` (the harness, the scorer) is imported inside the command, so that
+importing this module (``metis-eval --help`` does) costs nothing.
+"""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -13,7 +17,9 @@ from rich.text import Text
 
 from metis_eval.cli.errors import build_error, check_out_dir, console, error_line, fail, harness_failure, message_of
 from metis_eval.cli.score_cmd import RetryFailedOption
-from metis_eval.leaderboard import EntryError, Leaderboard, LeaderboardConfigError, load_leaderboard, run_leaderboard
+
+if TYPE_CHECKING:
+    from metis_eval.leaderboard import EntryError, Leaderboard
 
 
 def leaderboard(
@@ -22,6 +28,8 @@ def leaderboard(
     retry_failed: RetryFailedOption = False,
 ) -> None:
     """Score every entry x suite x mode (resumable), then write leaderboard.{md,csv,json,html}."""
+    from metis_eval.leaderboard import LeaderboardConfigError, load_leaderboard
+
     try:
         board = load_leaderboard(config, out=out)
     except LeaderboardConfigError as err:
@@ -35,6 +43,8 @@ def leaderboard(
 
 def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dict[str, Any]], dict[str, Path]]:
     """Run every cell with a progress bar per cell; a cell that cannot start is a one-line error."""
+    from metis_eval.leaderboard import EntryError, run_leaderboard
+
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
         tasks: dict[str, int] = {}

@@ -4,6 +4,7 @@ Examples::
 
     metis-eval scenarios list --suite mini --format json
     metis-eval scenarios show mini-00003-cut_in --png cut_in.png
+    metis-eval agents show metis
     metis-eval scenarios generate --suite navtest --num 50 --workers 2
     metis-eval train --preset tiny --suite navtrain --steps 3000 --out out/metis
     metis-eval replay runs/demo/recordings/mini-00003-cut_in.closed-loop.mcap --rescore --render cut_in.gif
@@ -16,7 +17,7 @@ import os
 import typer
 
 from metis_eval import __version__
-from metis_eval.cli import leaderboard_cmd, replay_cmd, scenarios_cmd, score_cmd, train_cmd
+from metis_eval.cli import agents_cmd, leaderboard_cmd, replay_cmd, report_cmd, scenarios_cmd, score_cmd, train_cmd
 
 app = typer.Typer(
     name="metis-eval",
@@ -26,11 +27,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(scenarios_cmd.app, name="scenarios")
+app.add_typer(agents_cmd.app, name="agents")
 app.command("train")(train_cmd.train)
 app.command("score")(score_cmd.score)
 app.command("verify")(score_cmd.verify)
 app.command("replay")(replay_cmd.replay)
 app.command("leaderboard")(leaderboard_cmd.leaderboard)
+app.command("report")(report_cmd.report)
 
 
 @app.command()

@@ -1,11 +1,14 @@
-"""``metis-eval replay FILE.mcap``: summarise, re-score and render a recorded rollout."""
+"""``metis-eval replay FILE.mcap``: summarise, re-score and render a recorded rollout.
+
+The recording reader and the scorer are imported inside the command, so that importing this
+module (``metis-eval --help`` does) costs nothing.
+"""
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -13,10 +16,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 from rich.text import Text
 
-from metis_eval.cli.errors import check_out_file, console, fail
-from metis_eval.recording import Recording, read_recording, rescore, step_scores
-from metis_eval.rollout import HEADLINE
-from scenarios.mcap_util import McapFileError
+from metis_eval.cli.errors import FormatOption, check_out_file, console, fail, print_json
+
+if TYPE_CHECKING:
+    from metis_eval.recording import Recording
 
 
 def replay(
@@ -36,11 +39,11 @@ def replay(
         bool,
         typer.Option("--step-scores", help="Score every closed-loop plan one-shot from where it was issued."),
     ] = False,
-    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    format: FormatOption = "table",
 ) -> None:
     """Print a recording's scene, agent, outcome and scores; optionally re-score and render it."""
-    if format not in ("table", "json"):
-        raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
+    from metis_eval.recording import rescore, step_scores
+
     if render is not None:
         check_out_file(render, f"--render {render}")  # before reading: a bad target fails at once
     recording = _read(file, tolerant, images=render is not None)
@@ -63,7 +66,7 @@ def replay(
         _render(recording, render)
         summary["render"] = str(render)
     if format == "json":
-        typer.echo(json.dumps(summary, indent=1))
+        print_json(summary)
     else:
         _print(summary)
     raise typer.Exit(code)
@@ -71,12 +74,16 @@ def replay(
 
 def _read(file: Path, tolerant: bool, images: bool) -> Recording:
     """Read the recording; a directory, an unreadable or a damaged file is a one-line error."""
+    from metis_eval.recording import read_recording
+    from scenarios.mcap_util import McapFileError
+
     if file.is_dir():
         fail(f"{file}: expected a recording file (.mcap), found a directory")
     try:
         return read_recording(file, strict=not tolerant, images=images)
     except McapFileError as err:
-        fail(str(err))
+        hint = "; rerun with --tolerant to recover its complete chunks" if err.truncated and not tolerant else ""
+        fail(f"{err}{hint}")
     except OSError as err:
         fail(f"{file}: expected a readable recording file, but reading it failed ({err.strerror or err})")
 
@@ -145,6 +152,8 @@ def _print(summary: dict[str, Any]) -> None:
 
 def _print_tables(out: Console, summary: dict[str, Any]) -> None:
     """The per-stage scores and (``--step-scores``) the one-shot score of every plan."""
+    from metis_eval.rollout.results import HEADLINE
+
     if summary["stages"]:
         table = Table("stage", "EPDMS", "PDMS", *HEADLINE)
         for s in summary["stages"]:

@@ -1,4 +1,8 @@
-"""``metis-eval scenarios``: generate, list and show scenario suites."""
+"""``metis-eval scenarios``: generate, list and show scenario suites.
+
+Only ``scenarios.suites`` (manifests, paths) is imported here; the generator, the scorer and the
+plotting code are imported inside the commands that use them, so ``scenarios list`` stays fast.
+"""
 
 from __future__ import annotations
 
@@ -13,9 +17,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from metis_eval.cli.errors import console, fail, message_of
+from metis_eval.cli.errors import FormatOption, console, fail, message_of, one_of, print_json
 from scenarios import suites
-from scenarios.mcap_util import McapFileError
 
 app = typer.Typer(help="Generate, list and inspect scenario suites.", no_args_is_help=True)
 
@@ -39,7 +42,7 @@ def generate(
     try:
         spec = suites.suite_spec(suite)
     except KeyError as err:
-        raise typer.BadParameter(str(err.args[0]), param_hint="--suite") from None
+        fail(message_of(err))  # it names the suite and the known ones
     total = num or spec.num_scenes
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -96,9 +99,9 @@ def cache(
     from metrics.traffic import TRAFFIC_MODES
 
     if protocol is not None and protocol not in PROTOCOLS:
-        raise typer.BadParameter(f"expected one of {PROTOCOLS}, got {protocol!r}", param_hint="--protocol")
+        fail(f"--protocol {protocol}: expected {one_of(PROTOCOLS)}")
     if traffic is not None and traffic not in TRAFFIC_MODES:
-        raise typer.BadParameter(f"expected one of {TRAFFIC_MODES}, got {traffic!r}", param_hint="--traffic")
+        fail(f"--traffic {traffic}: expected {one_of(TRAFFIC_MODES)}")
     default_protocol, default_traffic = suites.suite_defaults(suite)
     try:
         loaded = suites.load_suite(suite, root)
@@ -124,15 +127,13 @@ def cache(
 def list_(
     suite: Annotated[str | None, typer.Option(help="List one suite's scenes (default: list the suites).")] = None,
     root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
-    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    format: FormatOption = "table",
 ) -> None:
     """List suites, or the scenes of one suite (id, type, family, agents, variants)."""
-    if format not in ("table", "json"):
-        raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
     if suite is None:
         rows = [_suite_row(name, root) for name in suites.SUITES]
         if format == "json":
-            typer.echo(json.dumps(rows, indent=1))
+            print_json(rows)
             return
         table = Table("suite", "scenes", "available", "default protocol", "default traffic", "description")
         for row in rows:
@@ -149,7 +150,7 @@ def list_(
         for row in loaded.manifest["scenes"]
     ]
     if format == "json":
-        typer.echo(json.dumps(scenes, indent=1))
+        print_json(scenes)
         return
     title = Text(f"{suite} ({len(scenes)} scenes)")
     table = Table("id", "type", "family", "agents", "variants", "hash", title=title)
@@ -178,7 +179,7 @@ def _load(suite: str, root: Path | None) -> suites.Suite:
     try:
         return suites.load_suite(suite, root)
     except KeyError as err:
-        raise typer.BadParameter(str(err.args[0]), param_hint="--suite") from None
+        fail(message_of(err))  # it names the suite and the known ones
     except (FileNotFoundError, ValueError) as err:
         fail(str(err))
 
@@ -190,10 +191,11 @@ def show(
     ],
     png: Annotated[Path | None, typer.Option(help="Also draw the map, tracks and route to this PNG.")] = None,
     root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
-    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    format: FormatOption = "table",
 ) -> None:
     """Summarise one scene; optionally draw it."""
     from scenarios.mcap_io import read_scenario
+    from scenarios.mcap_util import McapFileError
 
     try:
         if scene_id.endswith(".mcap"):
@@ -205,7 +207,7 @@ def show(
         fail(message_of(err))
     summary = scene_summary(scenario)
     if format == "json":
-        typer.echo(json.dumps(summary, indent=1))
+        print_json(summary)
     else:
         table = Table("field", "value", title=Text(str(scenario.id)), show_header=False)
         for key, value in summary.items():

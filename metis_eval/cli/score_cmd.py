@@ -1,12 +1,16 @@
-"""``metis-eval score`` and ``metis-eval verify``."""
+"""``metis-eval score`` and ``metis-eval verify``.
+
+The harness (``metis_eval.runs``, the rollout, metrics, highway-env, torch) is imported inside
+the commands, never here: ``metis-eval --help`` imports this module and must stay fast.
+"""
 
 from __future__ import annotations
 
-import json
+import re
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -15,9 +19,19 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from metis_eval.cli.errors import build_error, check_out_dir, console, fail, harness_failure, message_of
-from metis_eval.rollout import HEADLINE
-from metis_eval.runs.config import Execution, ScoreConfig, default_run_dir, parse_option
+from metis_eval.cli.errors import (
+    FormatOption,
+    build_error,
+    check_out_dir,
+    console,
+    fail,
+    harness_failure,
+    message_of,
+    print_json,
+)
+
+if TYPE_CHECKING:
+    from metis_eval.runs.config import Execution, ScoreConfig
 
 
 def _stdout() -> Console:
@@ -25,7 +39,12 @@ def _stdout() -> Console:
 
 
 AgentOptions = Annotated[
-    list[str] | None, typer.Option("--agent-option", "-o", help="Agent option KEY=VALUE (repeatable).")
+    list[str] | None,
+    typer.Option(
+        "--agent-option",
+        "-o",
+        help="Agent option KEY=VALUE (repeatable; -o a=1,b=2 is two). `metis-eval agents show NAME` lists them.",
+    ),
 ]
 TrafficOption = Annotated[
     str | None,
@@ -73,12 +92,12 @@ def score(
     step_timeout: Annotated[float, typer.Option(help="Seconds per planning call before its scenes time out.")] = 600.0,
     threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
     root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,
-    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    format: FormatOption = "table",
     retry_failed: RetryFailedOption = False,
 ) -> None:
     """Score an agent on every scene of a suite; rerun the same command to resume."""
-    if format not in ("table", "json"):
-        raise typer.BadParameter(f"expected 'table' or 'json', got {format!r}", param_hint="--format")
+    from metis_eval.runs.config import default_run_dir
+
     config, execution = _configs(
         {
             "agent": agent,
@@ -88,7 +107,7 @@ def score(
             "protocol": protocol,
             "lqr": lqr,
             "checkpoint": str(checkpoint) if checkpoint is not None else None,
-            "agent_options": _agent_options(agent_option),
+            "agent_options": _agent_options(agent, agent_option),
             "root": str(root) if root is not None else None,
             "num_scenes": num_scenes,
             "record": record,
@@ -100,15 +119,20 @@ def score(
     run_dir = out or default_run_dir(config)
     check_out_dir(run_dir, f"--out {run_dir}" if out is not None else f"the run directory {run_dir} (--out)")
     result = execute(config, execution, run_dir, build_agent(config, execution.threads), retry_failed)
+    from metis_eval.report import after_run  # lazily: the report's imports are not start-up's
+
+    console.print(Text(after_run(run_dir)))  # stderr: the rows are safe, a failed page is one line
     report(result, config, format, f"{agent} on {suite} ({config.label})")
 
 
 def _configs(config: dict[str, Any], execution: dict[str, Any]) -> tuple[ScoreConfig, Execution]:
-    """The run's config and execution from the command's options (a bad value is a usage error)."""
+    """The run's config and execution from the command's options (a bad value is a one-line error)."""
+    from metis_eval.runs.config import Execution, ScoreConfig
+
     try:
         return ScoreConfig(**config), Execution(**execution)
     except ValueError as err:
-        raise typer.BadParameter(str(err)) from None
+        fail(str(err))
 
 
 def report(result, config: ScoreConfig, format: str, title: str) -> None:
@@ -117,25 +141,48 @@ def report(result, config: ScoreConfig, format: str, title: str) -> None:
     Raises:
         typer.Exit: Always; code 0, or 1 with one line naming the cause.
     """
-    if format == "json":
-        typer.echo(json.dumps(headline(result.summary, result, config), indent=1))
+    cause = harness_failure(result.summary)
+    if format == "json":  # the failure goes into the one JSON document, not after it
+        print_json(headline(result.summary, result, config) | ({"error": cause} if cause else {}))
     else:
         print_summary(result.summary, title, result)
-    cause = harness_failure(result.summary)
     if cause is not None:
         fail(cause, code=1)  # after the outputs: the rows and the summary say which scenes were lost
     raise typer.Exit(0)
 
 
-def _agent_options(texts: list[str] | None) -> tuple[tuple[str, Any], ...]:
-    """``-o KEY=VALUE`` options, parsed and sorted; a malformed one is a one-line error."""
-    options = []
-    for text in texts or ():
+# A comma followed by KEY= starts another option, so `-o with_video=true,show_future=true` is two
+# options; any other comma belongs to the value (`-o t5_path=/models/t5,small`).
+_NEXT_OPTION = re.compile(r",(?=\s*[A-Za-z_][A-Za-z0-9_]*=)")
+
+
+def _agent_options(agent: str, texts: list[str] | None) -> tuple[tuple[str, Any], ...]:
+    """``-o KEY=VALUE`` options, typed by the agent's constructor and sorted.
+
+    Typed here, before the run's config is made, so the config hash holds the values the agent
+    gets (``-o with_video=yes`` and ``-o with_video=true`` are one run). A malformed option, one
+    the agent does not take or a value of the wrong type is a one-line error.
+    """
+    from agents.registry import AgentOptionError, describe_agent
+    from metis_eval.runs.config import parse_option
+
+    given: dict[str, str] = {}  # key -> the option as typed, for messages
+    values: dict[str, str] = {}
+    for piece in (piece for text in texts or () for piece in _NEXT_OPTION.split(text)):
         try:
-            options.append(parse_option(text))
+            key, value = parse_option(piece)
         except ValueError:
-            fail(f"--agent-option {text}: expected KEY=VALUE with a non-empty KEY")
-    return tuple(sorted(options))
+            fail(f"--agent-option {piece}: expected KEY=VALUE with a non-empty KEY")
+        values[key], given[key] = value, piece
+    if not values:
+        return ()
+    try:
+        typed = describe_agent(agent).check(values, text=True)
+    except AgentOptionError as err:
+        fail(f"--agent-option {given[err.key]}: {err}")
+    except (KeyError, ValueError, OSError, ImportError, SyntaxError) as err:  # the agent spec itself
+        fail(message_of(err))
+    return tuple(sorted(typed.items()))
 
 
 def build_agent(config: ScoreConfig, threads: int):
@@ -145,12 +192,13 @@ def build_agent(config: ScoreConfig, threads: int):
     what it is (an option or checkpoint the agent does not take) without mistaking a
     ``TypeError`` from deep inside a run for one.
     """
+    from agents.registry import shown
     from metis_eval.runs.execute import make_pinned
 
     def where(key: str) -> str:
         if key == "checkpoint" and config.checkpoint is not None:
             return f"--checkpoint {config.checkpoint}"
-        return f"--agent-option {key}={dict(config.agent_options)[key]}"
+        return f"--agent-option {key}={shown(dict(config.agent_options)[key])}"
 
     try:
         return make_pinned(config, threads)
@@ -209,6 +257,8 @@ def headline(summary: dict[str, Any], result=None, config: ScoreConfig | None = 
 
 def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
     """Headline, per-stage and per-type tables (values x 100)."""
+    from metis_eval.rollout.results import HEADLINE
+
     out = _stdout()
     pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
     coverage = f"{round(summary['coverage'] * summary['num_scenes'])}/{summary['num_scenes']}"
@@ -233,7 +283,7 @@ def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
 def verify(
     run_dir: Annotated[Path, typer.Argument(help="A run directory (holds results.sqlite).")],
     rescore: Annotated[bool, typer.Option(help="Also re-score every row's MCAP recording.")] = False,
-    format: Annotated[str, typer.Option(help="table or json.")] = "table",
+    format: FormatOption = "table",
 ) -> None:
     """Check a run: row digests, the headline recomputed from the rows, and (--rescore) the MCAPs."""
     from metis_eval.runs.verify import verify_run
@@ -242,7 +292,7 @@ def verify(
         fail(f"{run_dir}: no results.sqlite (not a run directory)")
     report = verify_run(run_dir, rescore=rescore)
     if format == "json":
-        typer.echo(json.dumps(report, indent=1))
+        print_json(report)
     else:
         out = _stdout()
         for run in report["runs"]:

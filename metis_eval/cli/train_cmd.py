@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.text import Text
 
-from metis_eval.cli.errors import console
+from metis_eval.cli.errors import console, fail, message_of, one_of
 from metis_eval.cli.scenarios_cmd import _load
 
 
@@ -41,17 +41,20 @@ def train(
     """Train a Metis checkpoint (safetensors + JSON) on a scenario suite."""
     import torch
 
+    from agents.metis.config import MASKS
     from agents.metis.config import preset as get_preset
     from agents.metis.train import TrainOptions
     from agents.metis.train import train as run_training
     from metis_eval.training.data import DataSpec
 
+    if mask not in MASKS:
+        fail(f"--mask {mask}: expected {one_of(MASKS)}")
     try:
         config = get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
     except KeyError as err:
-        raise typer.BadParameter(str(err.args[0]), param_hint="--preset") from None
+        fail(f"--preset {preset}: {message_of(err)}")
     except ValueError as err:
-        raise typer.BadParameter(str(err), param_hint="--mask") from None
+        fail(f"--mask {mask}: {err}")
     if threads:
         torch.set_num_threads(threads)
     options = TrainOptions(

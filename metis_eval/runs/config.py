@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -19,8 +18,11 @@ from scenarios.suites import suite_defaults
 BACKENDS = ("local", "ray")
 
 
-def parse_option(text: str) -> tuple[str, Any]:
-    """``key=value`` -> (key, value) with ints, floats, booleans and ``none`` understood.
+def parse_option(text: str) -> tuple[str, str]:
+    """``key=value`` -> (key, the value's text).
+
+    The text is typed by the agent, not here: ``AgentInfo.check`` converts it to the type of the
+    constructor's keyword (so ``1`` is an int for ``steps`` and true for ``with_video``).
 
     Raises:
         ValueError: If there is no ``=`` or the key is empty.
@@ -28,14 +30,6 @@ def parse_option(text: str) -> tuple[str, Any]:
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise ValueError(f"agent option {text!r}: expected KEY=VALUE")
-    lowered = raw.strip().lower()
-    if lowered in ("true", "false"):
-        return key.strip(), lowered == "true"
-    if lowered in ("none", "null"):
-        return key.strip(), None
-    for kind in (int, float):
-        with contextlib.suppress(ValueError):  # not this kind of number: try the next
-            return key.strip(), kind(raw)
     return key.strip(), raw
 
 

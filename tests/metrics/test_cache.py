@@ -111,4 +111,4 @@ def test_scenarios_cache_builds_a_suite_ahead_of_time(root):
     assert "references ready" in result.output
     assert len(list(root.rglob("*.npz"))) == 24 * 13  # 12 two-stage frames and stage 1 per scene
     again = CliRunner().invoke(app, ["scenarios", "cache", "--suite", "mini", "--protocol", "three-stage"])
-    assert again.exit_code != 0 and "expected one of" in again.output
+    assert again.exit_code != 0 and "expected one-stage or two-stage" in again.output
