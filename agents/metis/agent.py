@@ -12,8 +12,12 @@ import torch
 from agents.base import BaseAgent
 from agents.human import HumanAgent
 from agents.metis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from agents.metis.device import resolve_device, resolve_dtype
 from agents.metis.sampling import ORACLE_SELECTIONS, SELECTIONS, medoid, oracle_ade
 from agents.types import Observation, Trajectory
+
+METIS_DEVICE_KINDS = ("cpu", "cuda")
+"""Device types the agent runs on; ``auto`` never picks MPS (see the refusal in the constructor)."""
 
 
 class MetisAgent(BaseAgent):
@@ -42,6 +46,15 @@ class MetisAgent(BaseAgent):
             up to 7e-6 m between a plan computed alone and in a batch of 3), so a fixed shape is
             what makes a plan independent of how many scenes share its call. 0: exact-size
             batches (faster for batch 1, but plans then depend on the batch size).
+        device: Where the model runs: ``auto`` (CUDA if available, else the CPU), ``cpu``,
+            ``cuda`` or ``cuda:N``. An unavailable device is refused when the agent is built,
+            naming what this machine has. ``mps`` is refused for now (the model's angles are
+            float64, which MPS lacks). The noise is drawn on the CPU either way.
+        dtype: Compute precision: ``auto`` (bfloat16 autocast on a CUDA GPU that supports it,
+            float32 elsewhere), ``float32``, ``bfloat16`` or ``float16`` (autocast; the weights
+            stay float32). Plans are bit-identical to earlier versions only on the CPU in float32.
+        compile: ``torch.compile`` the model (the first plan pays the compilation; needs a C
+            compiler on the CPU); plans are then close to, not bit-identical with, eager plans.
     """
 
     name = "metis"
@@ -60,15 +73,29 @@ class MetisAgent(BaseAgent):
         t5_path: str | os.PathLike | None = None,
         show_future: bool = False,
         micro_batch: int = 8,
+        device: str = "auto",
+        dtype: str = "auto",
+        compile: bool = False,
     ) -> None:
         if int(steps) < 1 or int(num_samples) < 1:
             raise ValueError(f"metis: steps and num_samples must be at least 1, found {steps} and {num_samples}")
         if selection not in SELECTIONS:
             raise ValueError(f"metis: selection: expected one of {SELECTIONS}, found {selection!r}")
+        # Resolved before the checkpoint is read, so an unavailable device is the first and only error.
+        if str(device).strip().lower().startswith("mps"):
+            raise ValueError(
+                f"metis: device: {device!r} is not supported yet: the model computes its RoPE and timestep "
+                "angles in float64, which MPS lacks; use device=cpu"
+            )
+        self.device = resolve_device(device, option="metis: device", kinds=METIS_DEVICE_KINDS)
+        self.dtype = resolve_dtype(dtype, self.device, option="metis: dtype")
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.checkpoint = str(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
-        self.policy = load_checkpoint(self.checkpoint, t5_path=t5_path)
+        self.policy = load_checkpoint(self.checkpoint, t5_path=t5_path, device=self.device)
+        self.policy.compute_dtype = self.dtype
+        if compile:
+            self.policy.compile()
         if self.policy.config.mask == "joint" and not with_video:
             raise ValueError(
                 f"{self.checkpoint}: a 'joint'-mask model needs with_video=True (its actions attend video)"
@@ -92,6 +119,8 @@ class MetisAgent(BaseAgent):
         return self.act_batch([observation])[0]
 
     def _noise(self, observation: Observation) -> tuple[torch.Tensor, torch.Tensor | None]:
+        # Drawn on the CPU in float64 whatever the device: the CPU generator's stream is the same
+        # on every machine, so a scene starts from the same noise on a GPU as on the CPU.
         key = f"{self.seed}|{observation.scene_id}"
         generator = torch.Generator().manual_seed(zlib.crc32(key.encode()))
         noise = torch.randn(self.num_samples, 8, 3, generator=generator, dtype=torch.float64)

@@ -22,6 +22,7 @@ import torch
 
 from agents.metis.codec import CausalCodec
 from agents.metis.config import MetisConfig
+from agents.metis.device import resolve_device
 from agents.metis.model import MetisModel
 from agents.metis.normalization import NormStats
 from agents.metis.policy import MetisPolicy
@@ -134,7 +135,9 @@ def read_config(path: str | os.PathLike) -> dict[str, Any]:
     return document
 
 
-def load_checkpoint(path: str | os.PathLike, *, t5_path: str | os.PathLike | None = None) -> MetisPolicy:
+def load_checkpoint(
+    path: str | os.PathLike, *, t5_path: str | os.PathLike | None = None, device: str | torch.device = "cpu"
+) -> MetisPolicy:
     """Load a checkpoint directory (or its ``config.json``) into an eval-mode :class:`MetisPolicy`.
 
     The modules are first built on the meta device (shapes and dtypes, no storage) and compared
@@ -145,13 +148,19 @@ def load_checkpoint(path: str | os.PathLike, *, t5_path: str | os.PathLike | Non
     Args:
         path: The checkpoint directory.
         t5_path: Local T5 directory, for checkpoints trained with ``text_encoder = "t5"``.
+        device: Where the MoT and the codec are allocated (``cpu``, ``cuda:1``, ``auto``, ... as
+            :func:`agents.metis.device.resolve_device` reads it): the file is read into CPU memory
+            and each tensor copied into its module's own allocation on the device (no second CPU
+            copy of the weights). The text encoder stays on the CPU.
 
     Raises:
+        ValueError: ``device`` is unknown or not available here (before the files are read).
         CheckpointError: Pickles, missing files, malformed JSON, a digest mismatch, or tensors that
             do not match the configuration; the message names the file and field (for tensors:
             the weights file, the first offending tensors with the expected and the found shape,
             and the missing and unexpected names).
     """
+    target = resolve_device(device, option="load_checkpoint: device")
     directory = _resolve(path)
     document = read_config(directory)
     source = str(directory / CONFIG)
@@ -168,7 +177,7 @@ def load_checkpoint(path: str | os.PathLike, *, t5_path: str | os.PathLike | Non
     parts = _meta_parts(config)
     _check_header(parts, _read_header(weights), weights, source)
     text = parts["text"] if "text" in parts else _t5_encoder(t5_path, config, source)
-    _materialise(parts, _load_tensors(weights), weights)
+    _materialise(parts, _load_tensors(weights), weights, target)
     policy = MetisPolicy(config, parts["mot"], parts["codec"], text, stats, document.get("training", {}), found)
     return policy.eval()
 
@@ -267,33 +276,40 @@ def _names(names: list[str], limit: int = 5) -> str:
     return f"{names[:limit]}{more}"
 
 
-def _materialise(parts: dict[str, torch.nn.Module], tensors: dict[str, torch.Tensor], weights: Path) -> None:
-    """Replace the checked meta modules' tensors with real ones holding ``tensors``.
+def _materialise(
+    parts: dict[str, torch.nn.Module], tensors: dict[str, torch.Tensor], weights: Path, device: torch.device
+) -> None:
+    """Replace the checked meta modules' tensors with real ones holding ``tensors``, on ``device``.
 
     Each tensor is a fresh allocation of the module's own shape and dtype, filled by ``copy_``
     (which converts a bfloat16 or float64 export as loading into a CPU-built module did), then
     assigned in place of the meta one: the same values, dtype and layout as building on the CPU
     and loading into it, without the random initialisation that the copy would overwrite.
     ``Module.to_empty`` would do the same, but its first call in a process imports sympy (0.8 s).
+    The built-in text table stays on the CPU whatever ``device`` is (see ``MetisPolicy.to``).
     """
     for prefix, module in parts.items():
+        where = torch.device("cpu") if prefix == "text" else device
         unsaved = _unsaved(module)
         if unsaved:  # they would stay on the meta device, and no file fills them
             raise RuntimeError(f"{prefix}: tensors outside the state_dict {unsaved} cannot be loaded from {weights}")
         state = {
-            name: _filled(meta, tensors, f"{prefix}.{name}", weights) for name, meta in module.state_dict().items()
+            name: _filled(meta, tensors, f"{prefix}.{name}", weights, where)
+            for name, meta in module.state_dict().items()
         }
         module.load_state_dict(state, strict=True, assign=True)
 
 
-def _filled(meta: torch.Tensor, tensors: dict[str, torch.Tensor], name: str, weights: Path) -> torch.Tensor:
+def _filled(
+    meta: torch.Tensor, tensors: dict[str, torch.Tensor], name: str, weights: Path, device: torch.device
+) -> torch.Tensor:
     value = tensors.get(name)
     if value is None or value.shape != meta.shape:  # only if the file changed after its header was read
         found = None if value is None else tuple(value.shape)
         raise CheckpointError(
             f"{weights}: {name}: expected shape {tuple(meta.shape)}, found {found} (the file changed)"
         )
-    return torch.empty(meta.shape, dtype=meta.dtype).copy_(value)
+    return torch.empty(meta.shape, dtype=meta.dtype, device=device).copy_(value)
 
 
 def _unsaved(module: torch.nn.Module) -> list[str]:

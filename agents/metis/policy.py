@@ -3,6 +3,13 @@
 :class:`MetisPolicy` is the typed boundary between numpy observations and the model's tensors:
 it turns camera frames, ego status and instructions into the current-frame latent and the
 context, samples plans, and decodes predicted futures to images.
+
+Device and precision: the MoT and the codec live on :attr:`MetisPolicy.device` (see
+:meth:`MetisPolicy.to`); the text encoder, the normalisation statistics and every numpy boundary
+stay on the CPU, and inputs are moved to the device where they meet the model. ``compute_dtype``
+other than float32 runs the model under ``torch.autocast`` (:mod:`agents.metis.device`) with
+float32 weights. On the CPU in float32 every tensor is where it always was (a ``.to`` to the
+tensor's own device and dtype returns the tensor itself), so the arithmetic is unchanged.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from torch import Tensor
 
 from agents.metis.codec import CausalCodec
 from agents.metis.config import MetisConfig
+from agents.metis.device import autocast
 from agents.metis.model import MetisModel
 from agents.metis.normalization import (
     NormStats,
@@ -58,6 +66,9 @@ class MetisPolicy:
         stats: Normalisation statistics.
         metadata: Training metadata from the checkpoint.
         sha256: The weights file's digest, when loaded from disk.
+        compute_dtype: Precision of the forward passes: float32 (no autocast), or bfloat16 or
+            float16 under ``torch.autocast``; the weights stay in their own dtype.
+        compiled: Whether :meth:`compile` replaced the MoT's entry points with compiled ones.
     """
 
     config: MetisConfig
@@ -67,6 +78,8 @@ class MetisPolicy:
     stats: NormStats
     metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
     sha256: str | None = None
+    compute_dtype: torch.dtype = torch.float32
+    compiled: bool = False
 
     @classmethod
     def create(cls, config: MetisConfig, stats: NormStats | None = None, seed: int = 0) -> MetisPolicy:
@@ -88,12 +101,55 @@ class MetisPolicy:
         """The MoT's parameter dtype."""
         return next(self.model.parameters()).dtype
 
+    @property
+    def device(self) -> torch.device:
+        """Where the MoT (and the codec) run."""
+        return next(self.model.parameters()).device
+
+    def to(self, device: torch.device | str, compute_dtype: torch.dtype | None = None) -> MetisPolicy:
+        """Move the MoT and the codec to ``device`` (in place), optionally setting ``compute_dtype``.
+
+        The built-in text encoder stays on the CPU: it assembles its tokens in a CPU tensor
+        row by row, and its output is moved to the device with the ego token (a T5 encoder is
+        a callable of its own, on the CPU too).
+
+        Returns:
+            ``self``, for chaining.
+        """
+        self.model.to(device)
+        self.codec.to(device)
+        if compute_dtype is not None:
+            self.compute_dtype = compute_dtype
+        return self
+
+    def compile(self, **options: Any) -> MetisPolicy:
+        """``torch.compile`` the MoT's inference entry points (``prefill``, ``action_output``, ``joint_output``).
+
+        They are compiled as bound methods stored on the model instance, so the module, its
+        ``state_dict`` and checkpoints are untouched; the first plan pays the compilation. Compiled
+        kernels fuse operations and round differently from eager ones: plans are close to, not
+        bit-identical with, the eager plans.
+
+        Args:
+            **options: Passed to ``torch.compile`` (e.g. ``mode="reduce-overhead"``).
+
+        Returns:
+            ``self``, for chaining.
+        """
+        for name in ("prefill", "action_output", "joint_output"):
+            setattr(self.model, name, torch.compile(getattr(self.model, name), **options))
+        self.compiled = True
+        return self
+
     @torch.no_grad()
     def encode_current(self, images: np.ndarray) -> Tensor:
-        """(B, H, W, 3) uint8 camera frames -> (B, C_lat, 1, h', w') normalised latents."""
+        """(B, H, W, 3) uint8 camera frames -> (B, C_lat, 1, h', w') normalised latents, on the device."""
         small = resize_frames(images, self.config.image_height, self.config.image_width)
-        latent = self.codec.encode_current(frames_to_tensor(small, self.dtype))
-        return normalize_latents(latent, self.stats)
+        with autocast(self.device, self.compute_dtype):
+            latent = self.codec.encode_current(frames_to_tensor(small, self.dtype).to(self.device))
+        # The statistics are CPU tensors built from numpy: normalise on the CPU (a small tensor,
+        # C_lat x h' x w' per frame) in float32, then hand the latent back to the device.
+        return normalize_latents(latent.cpu().to(self.dtype), self.stats).to(self.device)
 
     @torch.no_grad()
     def context(
@@ -101,7 +157,9 @@ class MetisPolicy:
     ) -> Tensor:
         """(B, L + 1, text_dim) context: instruction tokens plus the ego-state token."""
         ego = torch.as_tensor(ego_vector(velocity, acceleration, command, self.stats), dtype=self.dtype)
-        return self.model.context(self.text(list(instructions)).to(self.dtype), ego)
+        text = self.text(list(instructions)).to(self.device, self.dtype)
+        with autocast(self.device, self.compute_dtype):
+            return self.model.context(text, ego.to(self.device))
 
     @torch.no_grad()
     def plan(
@@ -115,16 +173,25 @@ class MetisPolicy:
         with_video: bool = False,
         video_noise: Tensor | None = None,
     ) -> PlanOutput:
-        """Sample plans from ``noise`` (B, N, 8, 3); see :mod:`agents.metis.sampling`."""
+        """Sample plans from ``noise`` (B, N, 8, 3); see :mod:`agents.metis.sampling`.
+
+        The noise may be drawn anywhere (the agent draws it on the CPU, per scene, so it does not
+        depend on the device's random number generator); it is moved to the device here. The
+        Euler state stays in the weights' dtype under autocast, and the poses come back as float64
+        numpy on the CPU.
+        """
         b, n = noise.shape[:2]
-        flat = noise.reshape(b * n, *noise.shape[2:]).to(self.dtype)
-        if with_video:
-            if video_noise is None:
-                raise ValueError("with_video=True needs video_noise of shape (B * N, C_lat, T' - 1, h', w')")
-            actions, future = sample_with_video(self.model, current, ctx_raw, flat, video_noise, steps, cache=cache)
-        else:
-            actions, future = sample_actions(self.model, current, ctx_raw, flat, steps, cache=cache), None
-        poses = denormalize_actions(actions.double().numpy(), self.stats)
+        flat = noise.reshape(b * n, *noise.shape[2:]).to(self.device, self.dtype)
+        with autocast(self.device, self.compute_dtype):
+            if with_video:
+                if video_noise is None:
+                    raise ValueError("with_video=True needs video_noise of shape (B * N, C_lat, T' - 1, h', w')")
+                video = video_noise.to(self.device, self.dtype)
+                actions, future = sample_with_video(self.model, current, ctx_raw, flat, video, steps, cache=cache)
+            else:
+                actions, future = sample_actions(self.model, current, ctx_raw, flat, steps, cache=cache), None
+        # .cpu() before .double(): MPS has no float64, and the widening is exact either way.
+        poses = denormalize_actions(actions.cpu().double().numpy(), self.stats)
         return PlanOutput(poses.reshape(b, n, *poses.shape[1:]), future)
 
     def video_noise_shape(self, batch: int) -> tuple[int, ...]:
@@ -136,4 +203,7 @@ class MetisPolicy:
     def decode(self, current: Tensor, future: Tensor) -> np.ndarray:
         """(B, 9, H, W, 3) uint8 frames from normalised current (B, ...) and future latents."""
         latents = torch.cat([current.to(future.dtype), future], dim=2)
-        return tensor_to_frames(self.codec.decode(denormalize_latents(latents, self.stats)))
+        raw = denormalize_latents(latents.cpu().to(self.dtype), self.stats).to(self.device)  # CPU statistics
+        with autocast(self.device, self.compute_dtype):
+            images = self.codec.decode(raw)
+        return tensor_to_frames(images.cpu())

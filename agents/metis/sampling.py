@@ -5,6 +5,9 @@ keeps every layer's keys and values; each of the K Euler steps then runs only th
 whose 8 tokens attend ``[K_c ; k_a]``. Future video is never created. With-video denoises the
 future latent frames and the actions together under the same mask; the current frame is still
 cached. ``cache=False`` recomputes the current frame at every step (for the latency benchmark).
+
+The samplers run wherever their inputs are: every tensor they create (the flow times) is made on
+the device of the noise, and the schedule's step sizes are Python floats.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ def sample_actions(
     actions = noise
     for k in range(steps):
         frame = kv if kv is not None else model.prefill(current, ctx_raw).repeat(repeats)
-        s = torch.full((actions.shape[0],), float(times[k]), dtype=actions.dtype)
+        s = torch.full((actions.shape[0],), float(times[k]), dtype=actions.dtype, device=actions.device)
         out = model.action_output(frame, actions, s)
         actions = actions + float(times[k + 1] - times[k]) * velocity(out, model.config.wan_sign)
     return actions
@@ -88,7 +91,7 @@ def sample_with_video(
     actions, future = noise, video_noise
     for k in range(steps):
         frame = kv if kv is not None else model.prefill(current, ctx_raw).repeat(repeats)
-        s = torch.full((actions.shape[0],), float(times[k]), dtype=actions.dtype)
+        s = torch.full((actions.shape[0],), float(times[k]), dtype=actions.dtype, device=actions.device)
         video_out, action_out = model.joint_output(frame, future, s, actions, s)
         ds = float(times[k + 1] - times[k])
         actions = actions + ds * velocity(action_out, model.config.wan_sign)
