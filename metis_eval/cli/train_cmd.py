@@ -1,4 +1,9 @@
-"""``metis-eval train``: build training data from a suite, train the codec, then the Metis MoT."""
+"""``metis-eval train``: build training data from a suite, train the codec, then the Metis MoT.
+
+The same command runs under ``torchrun --nproc-per-node N`` (one node or many): every rank runs
+it, rank 0 renders the training clips first (the others then read its cache), and only rank 0
+shows progress and writes the checkpoint (see :mod:`agents.metis.distributed`).
+"""
 
 from __future__ import annotations
 
@@ -37,42 +42,98 @@ def train(
     workers: Annotated[int, typer.Option(min=1, help="Processes rendering training clips.")] = 1,
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     cache_dir: Annotated[Path, typer.Option(help="Where built training data is cached.")] = Path("generated/training"),
+    grad_accum: Annotated[
+        int, typer.Option(min=1, help="Micro-batches per step; global batch = batch-size x this x ranks.")
+    ] = 1,
+    clip_norm: Annotated[float, typer.Option(min=0.0, help="Global gradient-norm clip (0: none).")] = 1.0,
+    device: Annotated[str, typer.Option(help="auto, cpu, cuda or cuda:N (torchrun: the LOCAL_RANK GPU).")] = "auto",
+    dtype: Annotated[str, typer.Option(help="Autocast dtype: auto, float32, bfloat16 or float16.")] = "auto",
+    sharding: Annotated[
+        str, typer.Option(help="Under torchrun: auto (fsdp for paper, ddp otherwise), ddp or fsdp.")
+    ] = "auto",
+    activation_checkpointing: Annotated[
+        str, typer.Option(help="Recompute MoT layers in backward: auto (on for paper), on or off.")
+    ] = "auto",
+    loader_workers: Annotated[int, typer.Option(min=0, help="DataLoader processes preparing batches.")] = 0,
 ) -> None:
     """Train a Metis checkpoint (safetensors + JSON) on a scenario suite."""
     import torch
 
+    from agents.metis import distributed
+    from agents.metis.train import TrainOptions, make_runtime
+
+    config = _config(preset, mask, video_loss_weight)
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        options = TrainOptions(
+            **dict(steps=steps, batch_size=batch_size, lr=lr, codec_steps=codec_steps, save_every=save_every),
+            **dict(seed=seed, grad_accum=grad_accum, grad_clip=clip_norm, device=device, dtype=dtype),
+            **dict(sharding=sharding, activation_checkpointing=activation_checkpointing, loader_workers=loader_workers),
+        )
+        runtime = make_runtime(options, config)  # joins the process group under torchrun
+    except ValueError as err:
+        fail(str(err))
+    try:
+        _train_in_job(ctx, suite, root, cache_dir, num_scenes, workers, config, options, out, resume, runtime)
+    finally:
+        distributed.shutdown(runtime.env)
+
+
+def _config(preset: str, mask: str, video_loss_weight: float):
+    """The preset's configuration with the mask and loss weight, or a clear CLI error."""
     from agents.metis.config import MASKS
     from agents.metis.config import preset as get_preset
-    from agents.metis.train import TrainOptions
-    from agents.metis.train import train as run_training
-    from metis_eval.training.data import DataSpec
 
     if mask not in MASKS:
         fail(f"--mask {mask}: expected {one_of(MASKS)}")
     try:
-        config = get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
+        return get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
     except KeyError as err:
         fail(f"--preset {preset}: {message_of(err)}")
     except ValueError as err:
         fail(f"--mask {mask}: {err}")
-    if threads:
-        torch.set_num_threads(threads)
-    options = TrainOptions(
-        steps=steps, batch_size=batch_size, lr=lr, codec_steps=codec_steps, save_every=save_every, seed=seed
-    )
+
+
+def _train_in_job(ctx, suite, root, cache_dir, num_scenes, workers, config, options, out, resume, runtime) -> None:
+    """Data (rank 0 first), training, and the final line (rank 0 only)."""
+    from agents.metis.train import train as run_training
+    from metis_eval.training.data import DataSpec
+
+    preset, mask, main = config.preset, config.mask, runtime.env.is_main
     out = out or Path("out") / f"metis-{preset}-{mask}"
-    spec = DataSpec(image_height=config.image_height, image_width=config.image_width, seed=seed)
-    data, key = _training_data(suite, root, spec, cache_dir, num_scenes, workers)
+    spec = DataSpec(image_height=config.image_height, image_width=config.image_width, seed=options.seed)
+    data, key = _job_training_data(runtime.env, suite, root, spec, cache_dir, num_scenes, workers)
     metadata = {
         "suite": suite,
         "data_key": key,
         "data_spec": {k: str(v) for k, v in dataclasses.asdict(spec).items()},
         "command": _command_line(ctx),
     }
-    with _bar() as bar:
-        on_progress = _progress_reporter(bar)
-        policy = run_training(data, config, options, out, resume=resume, on_progress=on_progress, metadata=metadata)
-    _print_saved(out, policy.metadata)
+    with _bar(main) as bar:
+        on_progress = _progress_reporter(bar) if main else None
+        try:
+            policy = run_training(data, config, options, out, resume=resume, on_progress=on_progress, metadata=metadata)
+        except ValueError as err:
+            fail(str(err))
+    if main:
+        _print_saved(out, policy.metadata)
+
+
+def _job_training_data(env, suite, root, spec, cache_dir, num_scenes, workers):
+    """The training data on every rank: rank 0 renders and caches it, then each node's first rank, then the rest.
+
+    The order keeps ranks from rendering the same clips and racing to write the same cache
+    directory (on a shared file system only rank 0 renders; elsewhere one rank per node does).
+    """
+    from agents.metis import distributed
+
+    result = None
+    for turn in (env.rank == 0, env.rank != 0 and env.local_rank == 0, env.local_rank != 0):
+        if turn:
+            result = _training_data(suite, root, spec, cache_dir, num_scenes, workers, quiet=not env.is_main)
+        distributed.barrier(env)
+    return result
 
 
 def _print_saved(out: Path, meta: dict) -> None:
@@ -117,23 +178,24 @@ def _command_line(ctx: typer.Context) -> str:
     return shlex.join(parts)
 
 
-def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int):
+def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int, quiet: bool = False):
     """Build (or load from the cache) the training clips for a ``DataSpec``, with a progress bar."""
     from metis_eval.training.data import load_or_build
 
     loaded = _load(suite, root)
     count = min(num_scenes or len(loaded.scene_ids), len(loaded.scene_ids))
-    with _bar() as bar:
+    with _bar(not quiet) as bar:
         task = bar.add_task(escape(f"rendering {suite} clips"), total=count, info="")
         data, key = load_or_build(
             loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
         )
         bar.update(task, completed=count)
-    console.print(Text(f"{len(data)} samples from {count} scenes (cache key {key})"))
+    if not quiet:
+        console.print(Text(f"{len(data)} samples from {count} scenes (cache key {key})"))
     return data, key
 
 
-def _bar() -> Progress:
+def _bar(show: bool = True) -> Progress:
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -142,4 +204,5 @@ def _bar() -> Progress:
         TimeRemainingColumn(),
         TextColumn("{task.fields[info]}"),
         console=console,
+        disable=not show,  # other ranks of a torchrun job stay quiet
     )
