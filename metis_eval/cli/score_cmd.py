@@ -67,6 +67,14 @@ RetryFailedOption = Annotated[
         "sim_error, timeout and repaired data_error scenes are always rerun."
     ),
 ]
+GpusPerWorkerOption = Annotated[
+    float,
+    typer.Option(
+        min=0.0,
+        help="Ray backend: GPUs each worker actor requests (0.5: two workers per GPU). "
+        "The local backend places workers on the visible GPUs round robin by itself.",
+    ),
+]
 StepScoresOption = Annotated[
     bool, typer.Option(help="Also score every closed-loop plan one-shot (diagnostics in the recordings).")
 ]
@@ -91,6 +99,7 @@ def score(
     step_scores: StepScoresOption = False,
     step_timeout: Annotated[float, typer.Option(help="Seconds per planning call before its scenes time out.")] = 600.0,
     threads: Annotated[int, typer.Option(min=1, help="torch/BLAS threads per worker.")] = 1,
+    gpus_per_worker: GpusPerWorkerOption = 0.0,
     root: Annotated[Path | None, typer.Option(help="Where suites live.")] = None,
     format: FormatOption = "table",
     retry_failed: RetryFailedOption = False,
@@ -114,7 +123,14 @@ def score(
             "step_scores": step_scores,
             "step_timeout": step_timeout,
         },
-        {"workers": workers, "batch_size": batch_size, "backend": backend, "address": address, "threads": threads},
+        {
+            "workers": workers,
+            "batch_size": batch_size,
+            "backend": backend,
+            "address": address,
+            "threads": threads,
+            "gpus_per_worker": gpus_per_worker,
+        },
     )
     run_dir = out or default_run_dir(config)
     check_out_dir(run_dir, f"--out {run_dir}" if out is not None else f"the run directory {run_dir} (--out)")

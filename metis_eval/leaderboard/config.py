@@ -27,7 +27,7 @@ _TOP = {
     "entries",
 }
 _ENTRY = {"name", "agent", "checkpoint", "options", "note", "step_scores"}
-_EXECUTION = {"workers", "batch_size", "backend", "address", "threads"}
+_EXECUTION = {"workers", "batch_size", "backend", "address", "threads", "gpus_per_worker"}
 
 
 class LeaderboardConfigError(ValueError):

@@ -166,6 +166,10 @@ class Execution:
         isolate: Run scenes in worker processes even with one worker, so an agent that crashes
             its process costs only its scenes (the CLI always isolates). False runs in the
             calling process: faster to start, but a crash takes the caller with it.
+        gpus_per_worker: GPUs each Ray actor requests (``num_gpus``; fractions share a GPU, so
+            0.5 puts two workers on each). Ray sets the actor's ``CUDA_VISIBLE_DEVICES``, which
+            its worker process inherits. 0: none requested. The local backend places workers on
+            the visible GPUs by itself (see :mod:`metis_eval.runs.pool`) and takes only 0.
     """
 
     workers: int = 1
@@ -174,6 +178,7 @@ class Execution:
     address: str | None = None
     threads: int = 1
     isolate: bool = True
+    gpus_per_worker: float = 0.0
 
     def __post_init__(self) -> None:
         if self.workers < 1 or self.batch_size < 1 or self.threads < 1:
@@ -183,6 +188,19 @@ class Execution:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, found {self.backend!r}")
+        self._check_gpus()
+
+    def _check_gpus(self) -> None:
+        gpus = self.gpus_per_worker
+        if not (math.isfinite(gpus) and gpus >= 0):
+            raise ValueError(f"gpus_per_worker: expected a finite number >= 0, found {gpus}")
+        if gpus > 1 and gpus != int(gpus):  # Ray shares a GPU only in fractions of one
+            raise ValueError(f"gpus_per_worker: above 1 it must be a whole number of GPUs, found {gpus:g}")
+        if gpus > 0 and self.backend != "ray":
+            raise ValueError(
+                "gpus_per_worker applies to the ray backend only; the local backend places workers on "
+                "the visible GPUs by itself when the agent's device is auto or cuda"
+            )
 
 
 def scenes_digest(scenes: list[tuple[str, str]]) -> str:

@@ -14,6 +14,15 @@ Each worker is a spawned process with three channels to whoever supervises it:
 
 A lost worker (dead, or ended) is replaced; its unfinished scenes are retried alone, and a scene
 lost alone becomes ``sim_error`` (died twice) or ``timeout`` (overstayed alone).
+
+GPUs (local backend): when the agent asks for one (its ``device`` option, given or default, is
+``auto`` or ``cuda``; ``cuda:N`` picks a GPU itself and is left alone) and the driver sees GPUs,
+worker k gets the k-th visible GPU (mod their count) as its only ``CUDA_VISIBLE_DEVICES``; a
+replacement keeps its slot's GPU. The driver finds the GPUs without importing torch:
+``CUDA_VISIBLE_DEVICES`` if it is set (its entries, indices or UUIDs, are handed on as they are;
+empty or ``-1`` means none), else ``nvidia-smi -L`` if it is on ``PATH``, else none. A Ray
+actor's worker is not placed here: Ray sets the actor's ``CUDA_VISIBLE_DEVICES`` from
+``--gpus-per-worker`` and its worker process inherits it.
 """
 
 from __future__ import annotations
@@ -21,8 +30,11 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import itertools
 import multiprocessing
 import os
+import shutil
+import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -39,10 +51,73 @@ POLL_S = 0.2  # how often a supervisor looks at its workers' agent-call deadline
 DEADLINE_GRACE_S = 1.0  # past the deadline a cooperative agent has had its SIGALRM: end the worker
 AGENT_LOG = "agents.log"
 TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why it died
+GPU_DEVICES = ("auto", "cuda")  # agent ``device`` values that place workers on GPUs
+NVIDIA_SMI_TIMEOUT_S = 10.0
 
 
-def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slot) -> None:
+def assign_gpus(num_workers: int, visible: Sequence[str]) -> list[str | None]:
+    """Round robin: worker k gets ``visible[k % len(visible)]``; None for every worker if no GPU.
+
+    Args:
+        num_workers: Workers in the pool.
+        visible: The GPUs the driver sees (``CUDA_VISIBLE_DEVICES`` entries).
+    """
+    if not visible:
+        return [None] * num_workers
+    return [visible[k % len(visible)] for k in range(num_workers)]
+
+
+def visible_gpus(environ: dict[str, str] | None = None) -> list[str]:
+    """The GPUs this process may use, without importing torch (see the module's docstring)."""
+    environ = os.environ if environ is None else environ
+    if "CUDA_VISIBLE_DEVICES" in environ:
+        entries = [e.strip() for e in environ["CUDA_VISIBLE_DEVICES"].split(",") if e.strip()]
+        # CUDA stops at the first invalid entry; -1 is the usual way to hide every GPU.
+        return list(itertools.takewhile(lambda e: not e.startswith("-"), entries))
+    return _nvidia_smi_gpus()
+
+
+def _nvidia_smi_gpus() -> list[str]:
+    """GPU indices listed by ``nvidia-smi -L`` ([] without the tool, or if it fails)."""
+    tool = shutil.which("nvidia-smi")
+    if tool is None:
+        return []
+    try:
+        listing = subprocess.run([tool, "-L"], capture_output=True, text=True, timeout=NVIDIA_SMI_TIMEOUT_S)
+    except (OSError, subprocess.SubprocessError):
+        return []
+    if listing.returncode != 0:
+        return []
+    count = sum(1 for line in listing.stdout.splitlines() if line.startswith("GPU "))
+    return [str(k) for k in range(count)]
+
+
+def wants_gpu(config) -> bool:
+    """Whether the run's agent asks for a GPU: its ``device`` option (given, else its default)."""
+    device = dict(config.agent_options).get("device")
+    if device is None:
+        from agents.registry import describe_agent
+
+        try:  # the agent was built already, so its spec is valid; an odd one just means no GPU
+            defaults = {o.name: o.default for o in describe_agent(config.agent).options}
+        except Exception:  # placement is an optimisation, never the run's failure
+            return False
+        device = defaults.get("device")
+    # ``cuda:N`` names one GPU of the driver's numbering: placing the worker would renumber it.
+    return isinstance(device, str) and device.strip().lower() in GPU_DEVICES
+
+
+def placement(config, num_workers: int) -> list[str | None]:
+    """Each local worker's ``CUDA_VISIBLE_DEVICES`` (None: inherit the driver's)."""
+    if not wants_gpu(config):  # CPU agents never look for GPUs (no nvidia-smi, no torch.cuda)
+        return [None] * num_workers
+    return assign_gpus(num_workers, visible_gpus())
+
+
+def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slot, gpu: str | None = None) -> None:
     """A worker process: build the agent once, then run chunks until told to stop."""
+    if gpu is not None:  # before the agent is built: CUDA reads it when it first initialises
+        os.environ["CUDA_VISIBLE_DEVICES"] = gpu
     _die_with_parent()
     sys.stdout.flush()
     os.dup2(output.fileno(), 1)  # file descriptors, not sys.stdout: C code prints there too
@@ -155,19 +230,32 @@ class Pool:
         threads: torch/BLAS threads per worker.
         run_dir: The run directory (recordings, ``agents.log``).
         num_workers: How many.
+        gpus: Each worker's ``CUDA_VISIBLE_DEVICES`` (see :func:`placement`); None, or a None
+            entry: the worker inherits this process's environment (a Ray actor's, say).
     """
 
-    def __init__(self, identity: RunIdentity, threads: int, run_dir: Path, num_workers: int) -> None:
+    def __init__(
+        self,
+        identity: RunIdentity,
+        threads: int,
+        run_dir: Path,
+        num_workers: int,
+        gpus: Sequence[str | None] | None = None,
+    ) -> None:
         self.ctx = multiprocessing.get_context("spawn")  # fork after torch is loaded can deadlock OpenMP
         self.args = (identity, threads, str(run_dir))
+        self.gpus = list(gpus) if gpus is not None else [None] * num_workers
+        if len(self.gpus) != num_workers:
+            raise ValueError(f"gpus: expected one entry per worker ({num_workers}), found {len(self.gpus)}")
         self.log = open(Path(run_dir) / AGENT_LOG, "ab", buffering=0)  # noqa: SIM115 - closed by close()
-        self.workers: list[_Worker] = [self._spawn() for _ in range(num_workers)]
+        self.workers: list[_Worker] = [self._spawn(k) for k in range(num_workers)]
 
-    def _spawn(self) -> _Worker:
+    def _spawn(self, index: int) -> _Worker:
         parent, child = self.ctx.Pipe()
         reader, writer = self.ctx.Pipe(duplex=False)
         slot = self.ctx.RawValue("d", 0.0)
-        process = self.ctx.Process(target=_worker, args=(child, writer, *self.args, slot), daemon=True)
+        args = (child, writer, *self.args, slot, self.gpus[index])
+        process = self.ctx.Process(target=_worker, args=args, daemon=True)
         process.start()
         child.close()
         writer.close()  # the worker holds the only write end: end of stream = the worker is gone
@@ -181,7 +269,7 @@ class Pool:
         worker.conn.close()
         worker.process.join(timeout=5)
         worker.output.drain()
-        self.workers[index] = self._spawn()
+        self.workers[index] = self._spawn(index)  # the same slot, so the same GPU
         return worker
 
     def handles(self) -> dict[Any, int]:
@@ -210,7 +298,8 @@ class Pool:
 def local_pool(identity, suite, tasks: Sequence[Task], run_dir: Path, execution: Execution, sink: Sink) -> None:
     """Run ``tasks`` on ``execution.workers`` local worker processes, rows to ``sink`` as they come."""
     pending = collections.deque(tasks)
-    pool = Pool(identity, execution.threads, run_dir, min(execution.workers, len(tasks)))
+    num_workers = min(execution.workers, len(tasks))
+    pool = Pool(identity, execution.threads, run_dir, num_workers, placement(identity.config, num_workers))
     try:
         while pending or any(w.task is not None for w in pool.workers):
             for worker in pool.workers:

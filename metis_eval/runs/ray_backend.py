@@ -213,6 +213,18 @@ def _logs_dir() -> Path | None:
 # ---- the run -----------------------------------------------------------------------------
 
 
+def actor_options(execution) -> dict:
+    """``ray.remote`` options of each worker actor.
+
+    With ``gpus_per_worker`` > 0 the actor requests that many GPUs (a fraction shares one) and Ray
+    sets its ``CUDA_VISIBLE_DEVICES``, which the actor's worker process inherits.
+    """
+    options = {"num_cpus": 1, "max_restarts": 0, "max_task_retries": 0}
+    if execution.gpus_per_worker > 0:
+        options["num_gpus"] = execution.gpus_per_worker
+    return options
+
+
 def run(identity, suite, tasks: Sequence, run_dir: Path, execution, sink) -> None:
     """Run ``tasks`` on Ray actors, committing each scene's row through ``sink`` as it arrives."""
     try:
@@ -221,7 +233,7 @@ def run(identity, suite, tasks: Sequence, run_dir: Path, execution, sink) -> Non
         raise RuntimeError("the Ray backend needs Ray: pip install 'metis-eval[ray]'") from None
 
     started = _init(execution.address, execution.workers)
-    actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_Host)
+    actor_class = ray.remote(**actor_options(execution))(_Host)
     # Absolute: an actor's working directory is wherever its raylet was started.
     where = str(Path(run_dir).resolve())
     spawn = lambda: actor_class.remote(identity, execution.threads, where)  # noqa: E731
