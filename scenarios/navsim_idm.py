@@ -18,7 +18,6 @@ speed 10 m/s only as a fallback for the lane limit, minimum gap 1.0 m, accelerat
 from __future__ import annotations
 
 import dataclasses
-import weakref
 
 import numpy as np
 import shapely
@@ -26,7 +25,7 @@ import shapely
 from scenarios.geometry import box_corners, wrap_angle
 from scenarios.logs import Tracks
 from scenarios.reactive import extrapolated
-from scenarios.roadmap import RoadMap
+from scenarios.roadmap import RoadMap, per_map
 from scenarios.scenario import Scenario
 from scenarios.types import EGO, SIM_DT, AgentType, AreaLayer
 
@@ -102,14 +101,9 @@ class _Segments:
         return float(s), p1, float(heading)
 
 
-_SEGMENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
+@per_map
 def _segments(roadmap: RoadMap) -> _Segments:
-    found = _SEGMENTS.get(roadmap)
-    if found is None:
-        found = _SEGMENTS[roadmap] = _Segments(roadmap)
-    return found
+    return _Segments(roadmap)
 
 
 def starting_segment(

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping
+import weakref
+from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 import numpy as np
 
@@ -31,6 +33,9 @@ LANE_SHAPE_PARAMS = {"straight": 4, "sine": 7, "circular": 6, "polyline": 0}
   (``clockwise`` = 1 means the phase increases, i.e. counter-clockwise in the math frame)
 - polyline: no parameters; the centreline is the geometry
 """
+
+
+T = TypeVar("T")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -272,3 +277,21 @@ class RoadMap:
         pts = np.concatenate([lane.polygon_coords for lane in self.lanes] + [a.polygon for a in self.areas])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def per_map(build: Callable[[RoadMap], T]) -> Callable[[RoadMap], T]:
+    """Memoise ``build(roadmap)`` per map object, weakly: an entry goes when its map does.
+
+    The one cache for what is derived from a map alone (traffic tables, PDM's road graph,
+    NAVSIM-IDM's lane segments), so each is built once per map however many frames use it.
+    """
+    cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    @functools.wraps(build)
+    def cached(roadmap: RoadMap) -> T:
+        found = cache.get(roadmap)
+        if found is None:
+            found = cache[roadmap] = build(roadmap)
+        return found
+
+    return cached

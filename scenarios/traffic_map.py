@@ -8,14 +8,13 @@ rows follow highway-env's graph order (see :mod:`scenarios.lane_arrays`).
 from __future__ import annotations
 
 import dataclasses
-import weakref
 
 import numpy as np
 from highway_env.road.road import RoadNetwork
 
 from scenarios.hwenv import build_conflicts, lane_id_of, network_from_roadmap
 from scenarios.lane_arrays import LaneArrays, lane_arrays
-from scenarios.roadmap import RoadMap
+from scenarios.roadmap import RoadMap, per_map
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -59,18 +58,9 @@ class TrafficMap:
         return len(self.lanes.index)
 
 
-_MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
+@per_map
 def traffic_map(roadmap: RoadMap) -> TrafficMap:
     """The tables of ``roadmap`` (built once per map object)."""
-    found = _MAPS.get(roadmap)
-    if found is None:
-        found = _MAPS[roadmap] = _build(roadmap)
-    return found
-
-
-def _build(roadmap: RoadMap) -> TrafficMap:
     network = network_from_roadmap(roadmap)
     lanes = lane_arrays(network)
     row_of = {index: i for i, index in enumerate(lanes.index)}

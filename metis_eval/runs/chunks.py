@@ -16,7 +16,7 @@ from typing import Any
 
 from metis_eval.recording import McapRecorder
 from metis_eval.recording.recorder import recording_path
-from metis_eval.rollout import RolloutOptions, SceneResult, failed, run_scenes
+from metis_eval.rollout import RolloutOptions, RolloutSubscriber, SceneResult, failed, run_scenes
 from metis_eval.runs.config import ScoreConfig
 from metis_eval.runs.store import SceneRow, file_sha256
 from scenarios.suites import Suite, load_suite
@@ -100,17 +100,14 @@ class SceneFiles:
     file_sha256: str = ""
 
 
-class _RowWriter:
-    """A rollout subscriber that turns each scene's end into its row, the moment it ends."""
+class _RowWriter(RolloutSubscriber):
+    """A rollout subscriber that turns each scene's end into its row, the moment it ends.
+
+    It listens only to scenes' ends: the protocol's other events keep their default (nothing).
+    """
 
     def __init__(self, identity: RunIdentity, run_dir: Path, attempt: int, files: dict, on_row) -> None:
         self.identity, self.run_dir, self.attempt, self.files, self.on_row = identity, run_dir, attempt, files, on_row
-
-    def on_scene_start(self, scenario, options, agent) -> None:
-        pass
-
-    def on_step(self, event) -> None:
-        pass
 
     def on_scene_end(self, result: SceneResult) -> None:
         config = self.identity.config

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import weakref
 
 import numpy as np
 import shapely
 
 from scenarios.geometry import wrap_angle
-from scenarios.roadmap import RoadMap
+from scenarios.roadmap import RoadMap, per_map
 from scenarios.types import AreaLayer
 
 HEADING_ERROR_MAX = np.pi / 4  # route correction: a lane matches the ego within 45 degrees ...
@@ -159,15 +158,10 @@ class RoadGraph:
         return [lane for rb in roadblock_ids for lane in self.roadblocks[rb].lanes]
 
 
-_GRAPHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
+@per_map
 def road_graph(roadmap: RoadMap) -> RoadGraph:
     """The (cached) :class:`RoadGraph` of a map."""
-    graph = _GRAPHS.get(roadmap)
-    if graph is None:
-        graph = _GRAPHS[roadmap] = RoadGraph(roadmap)
-    return graph
+    return RoadGraph(roadmap)
 
 
 # ---- route correction (NAVSIM_SCORING.md 11.2) -----------------------------------------------
