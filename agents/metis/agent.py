@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import os
 import zlib
 from collections.abc import Sequence
@@ -15,6 +16,7 @@ from agents.metis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 from agents.metis.device import resolve_device, resolve_dtype
 from agents.metis.sampling import ORACLE_SELECTIONS, SELECTIONS, medoid, oracle_ade
 from agents.types import Observation, Trajectory
+from metrics.oracle import best_candidate, candidate_epdms
 
 METIS_DEVICE_KINDS = ("cpu", "cuda")
 """Device types the agent runs on; ``auto`` never picks MPS (see the refusal in the constructor)."""
@@ -27,9 +29,11 @@ class MetisAgent(BaseAgent):
         checkpoint: Checkpoint directory (default: the shipped tiny checkpoint).
         steps: Euler denoising steps K (the paper's 10; 2 is its fast setting).
         num_samples: Plans sampled per observation (best-of-N when above 1).
-        selection: Best-of-N rule: ``medoid`` (the consensus sample) or
-            ``oracle_ade``, which reads the logged expert (so the agent asks for the privileged
-            sensor) and its name and every plan say "oracle".
+        selection: Best-of-N rule: ``medoid`` (the consensus sample), or an oracle that reads the
+            ground truth (so the agent asks for the privileged sensor, and its name and every plan
+            say "oracle"): ``oracle_ade``, the sample closest to the logged expert, or
+            ``oracle_pdm``, the sample with the highest EPDMS without EC against the log
+            (``metrics.oracle.candidate_epdms``).
         with_video: Denoise future frames with the actions (slower; needed for ``joint`` models).
         cache: Reuse the current frame's keys and values across denoising steps.
         seed: Noise seed. An observation's noise depends only on (seed, scene): independent of
@@ -79,8 +83,7 @@ class MetisAgent(BaseAgent):
     ) -> None:
         if int(steps) < 1 or int(num_samples) < 1:
             raise ValueError(f"metis: steps and num_samples must be at least 1, found {steps} and {num_samples}")
-        if selection not in SELECTIONS:
-            raise ValueError(f"metis: selection: expected one of {SELECTIONS}, found {selection!r}")
+        _check_selection(selection)
         # Resolved before the checkpoint is read, so an unavailable device is the first and only error.
         if str(device).strip().lower().startswith("mps"):
             raise ValueError(
@@ -133,9 +136,8 @@ class MetisAgent(BaseAgent):
 
     def act_batch(self, observations: Sequence[Observation]) -> list[Trajectory]:
         """Plans for many observations with one model call per denoising step (per micro-batch)."""
-        for obs in observations:
-            if obs.camera is None:
-                raise ValueError(f"{obs.scene_id}: metis needs the front camera; the observation has none")
+        for obs in observations:  # checked before the model runs
+            self._check(obs)
         size = self.micro_batch or len(observations)
         plans: list[Trajectory] = []
         for start in range(0, len(observations), size):
@@ -143,6 +145,17 @@ class MetisAgent(BaseAgent):
             padded = group + [group[-1]] * (size - len(group))
             plans += self._plan_group(padded)[: len(group)]
         return plans
+
+    def _check(self, observation: Observation) -> None:
+        """Refuse an observation without what the agent reads, naming the scene."""
+        if observation.camera is None:
+            raise ValueError(f"{observation.scene_id}: metis needs the front camera; the observation has none")
+        if self.oracle and observation.privileged is None:  # the environment decides what an agent sees
+            raise ValueError(
+                f"{observation.scene_id}: metis selection {self.selection!r} is an oracle that reads the "
+                "privileged world state, and this observation has none; run the agent where the 'privileged' "
+                "sensor it declares is provided"
+            )
 
     def _plan_group(self, observations: list[Observation]) -> list[Trajectory]:
         policy = self.policy
@@ -175,11 +188,7 @@ class MetisAgent(BaseAgent):
         return Trajectory(plan.poses, {**plan.info, "predicted_frames": frames})
 
     def _choose(self, observation: Observation, candidates: np.ndarray) -> Trajectory:
-        index = 0
-        if self.num_samples > 1 and self.oracle:
-            index = oracle_ade(candidates, self._expert.act(observation).poses)
-        elif self.num_samples > 1:
-            index = medoid(candidates)
+        index = self._select(observation, candidates) if self.num_samples > 1 else 0
         info = {
             "agent": self.name,
             "inference": "with-video" if self.with_video else "action-only",
@@ -191,3 +200,20 @@ class MetisAgent(BaseAgent):
             "checkpoint_sha256": self.policy.sha256,
         }
         return Trajectory(candidates[index], info)
+
+    def _select(self, observation: Observation, candidates: np.ndarray) -> int:
+        """The best-of-N index among (N, 8, 3) candidates (ego frame; N = ``num_samples`` > 1)."""
+        if self.selection == "medoid":
+            return medoid(candidates)
+        truth = observation.privileged  # present: act_batch checked it
+        if self.selection == "oracle_ade":
+            return oracle_ade(candidates, self._expert.act(observation).poses)
+        return best_candidate(candidate_epdms(truth.scenario, truth.step, truth.ego_state, candidates))
+
+
+def _check_selection(selection: str) -> None:
+    """Refuse an unknown best-of-N rule, naming the rules and the closest one."""
+    if selection not in SELECTIONS:
+        close = difflib.get_close_matches(str(selection), SELECTIONS, n=2)
+        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+        raise ValueError(f"metis: selection: expected one of {SELECTIONS}, found {selection!r}{hint}")

@@ -19,13 +19,16 @@ from torch import Tensor
 from agents.metis.flow import schedule, velocity
 from agents.metis.model import CurrentFrameCache, MetisModel
 
-SELECTIONS = ("medoid", "oracle_ade")
+SELECTIONS = ("medoid", "oracle_ade", "oracle_pdm")
 """Best-of-N rules. ``medoid`` (default) is the sample closest on average (ADE) to the others,
-a consensus that needs nothing but the samples. ``oracle_ade`` picks the sample closest to the
-logged expert's plan: it reads the ground truth, so it is an upper bound and every output that
-uses it is labelled as an oracle."""
+a consensus that needs nothing but the samples. The oracle rules read the ground truth, so they
+are upper bounds and every output that uses them is labelled as an oracle: ``oracle_ade`` picks
+the sample closest to the logged expert's plan; ``oracle_pdm`` the sample with the highest EPDMS
+(without EC, no human filter) scored against the log from the ego's actual state, as NAVSIM's
+metric cache would score it (:func:`metrics.oracle.candidate_epdms`)."""
 
-ORACLE_SELECTIONS = frozenset({"oracle_ade"})
+ORACLE_SELECTIONS = frozenset({"oracle_ade", "oracle_pdm"})
+"""The rules that read privileged ground truth (the agent then asks for the ``privileged`` sensor)."""
 
 
 def _require_action_only(model: MetisModel) -> None:

@@ -110,8 +110,9 @@ def _notes(cells: Sequence[dict[str, Any]]) -> list[str]:
     ]
     if any(c["oracle"] for c in cells):
         lines.append(
-            f"{ORACLE_MARK} oracle best-of-N: the sample closest to the logged expert is chosen, "
-            "which reads privileged ground truth; an upper bound, not a comparable entry."
+            f"{ORACLE_MARK} oracle best-of-N: the sample is chosen with the ground truth (oracle_ade: closest "
+            "to the logged expert; oracle_pdm: highest EPDMS against the log), which reads privileged state; "
+            "an upper bound, not a comparable entry."
         )
     for cell in cells:
         failed = cell["summary"]["failed"]
