@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export SDL_VIDEODRIVER := offscreen
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup test demo bench checkpoint lint format clean
+.PHONY: setup test demo bench checkpoint ablation lint format clean
 
 setup: $(STAMP)
 
@@ -50,6 +50,12 @@ checkpoint: setup
 	$(BIN)/metis-eval scenarios generate --suite navtrain --num $(CHECKPOINT_SCENES) --workers 2
 	$(BIN)/metis-eval train --preset tiny --suite navtrain --mask asymmetric --steps $(CHECKPOINT_STEPS) \
 		--seed 0 --workers 2 --threads 2 --out agents/metis/default
+
+# The paper's ablations on this benchmark (configs/ablation.toml): seven variants trained on one
+# budget, scored on navtest, each paired with the default. About 95 minutes on 2 cores; stop it
+# at any point and run it again to continue. `--quick` (the same on mini) runs in `make test`.
+ablation: setup
+	$(BIN)/metis-eval ablation configs/ablation.toml
 
 lint: setup
 	$(BIN)/ruff check .

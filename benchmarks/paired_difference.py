@@ -5,7 +5,7 @@ Usage: python benchmarks/paired_difference.py RUN_A RUN_B
 Each argument is a run directory written by ``metis-eval score`` (one run per directory). Scenes
 are paired by id; a scene missing from either run, or not scored, counts 0 there, as in every
 headline. The interval is the same seeded percentile bootstrap over scenes as the leaderboard's
-(``metis_eval.runs.summary.bootstrap_ci``), applied to the per-scene differences.
+(``metis_eval.runs.summary.paired_difference``), applied to the per-scene differences.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from metis_eval.runs.store import ResultStore
-from metis_eval.runs.summary import bootstrap_ci
+from metis_eval.runs.summary import paired_difference
 
 
 def scene_scores(run_dir: Path) -> tuple[dict, dict[str, float]]:
@@ -37,14 +37,10 @@ def main() -> None:
     args = parser.parse_args()
     (config_a, a), (config_b, b) = scene_scores(args.run_a), scene_scores(args.run_b)
     scenes = sorted(set(a) | set(b))
-    diff = np.array([a.get(s, 0.0) - b.get(s, 0.0) for s in scenes])
-    low, high = bootstrap_ci(diff)
     result = {
         "a": {"agent": config_a["agent"], "epdms": float(np.mean([a.get(s, 0.0) for s in scenes]))},
         "b": {"agent": config_b["agent"], "epdms": float(np.mean([b.get(s, 0.0) for s in scenes]))},
-        "num_scenes": len(scenes),
-        "difference": float(diff.mean()),
-        "ci95": [low, high],
+        **paired_difference(a, b),
     }
     print(json.dumps(result, indent=1))
 

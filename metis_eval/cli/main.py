@@ -7,6 +7,7 @@ Examples::
     metis-eval agents show metis
     metis-eval scenarios generate --suite navtest --num 50 --workers 2
     metis-eval train --preset tiny --suite navtrain --steps 3000 --out out/metis
+    metis-eval ablation configs/ablation.toml --quick
     metis-eval replay runs/demo/recordings/mini-00003-cut_in.closed-loop.mcap --rescore --render cut_in.gif
 """
 
@@ -17,7 +18,16 @@ import os
 import typer
 
 from metis_eval import __version__
-from metis_eval.cli import agents_cmd, leaderboard_cmd, replay_cmd, report_cmd, scenarios_cmd, score_cmd, train_cmd
+from metis_eval.cli import (
+    ablation_cmd,
+    agents_cmd,
+    leaderboard_cmd,
+    replay_cmd,
+    report_cmd,
+    scenarios_cmd,
+    score_cmd,
+    train_cmd,
+)
 
 app = typer.Typer(
     name="metis-eval",
@@ -34,6 +44,7 @@ app.command("verify")(score_cmd.verify)
 app.command("replay")(replay_cmd.replay)
 app.command("leaderboard")(leaderboard_cmd.leaderboard)
 app.command("report")(report_cmd.report)
+app.command("ablation")(ablation_cmd.ablation)
 
 
 @app.command()

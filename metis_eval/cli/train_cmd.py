@@ -20,6 +20,13 @@ from rich.text import Text
 from metis_eval.cli.errors import console, fail, message_of, one_of
 from metis_eval.cli.scenarios_cmd import _load
 
+ImageSizeOption = Annotated[
+    int | None, typer.Option(min=16, help="Model input height and width in px (default: the preset's).")
+]
+ActionDimOption = Annotated[
+    int | None, typer.Option(min=8, help="Action-expert width; its FFN is 4x (default: the preset's).")
+]
+
 
 def train(
     ctx: typer.Context,
@@ -37,6 +44,8 @@ def train(
     lr: Annotated[float, typer.Option(help="Peak AdamW learning rate.")] = 3e-4,
     codec_steps: Annotated[int, typer.Option(min=0, help="Codec steps, trained first and then frozen.")] = 1500,
     video_loss_weight: Annotated[float, typer.Option(help="lambda in L = L_action + lambda L_video.")] = 1.0,
+    image_size: ImageSizeOption = None,
+    action_dim: ActionDimOption = None,
     save_every: Annotated[int, typer.Option(min=0, help="Save resumable state every N steps (0: end only).")] = 500,
     seed: Annotated[int, typer.Option(help="Seeds initialisation, batches and noise.")] = 0,
     workers: Annotated[int, typer.Option(min=1, help="Processes rendering training clips.")] = 1,
@@ -62,7 +71,7 @@ def train(
     from agents.metis import distributed
     from agents.metis.train import TrainOptions, make_runtime
 
-    config = _config(preset, mask, video_loss_weight)
+    config = _config(preset, mask, video_loss_weight, image_size, action_dim)
     if threads:
         torch.set_num_threads(threads)
     try:
@@ -80,19 +89,33 @@ def train(
         distributed.shutdown(runtime.env)
 
 
-def _config(preset: str, mask: str, video_loss_weight: float):
-    """The preset's configuration with the mask and loss weight, or a clear CLI error."""
+def _config(preset: str, mask: str, video_loss_weight: float, image_size: int | None, action_dim: int | None):
+    """The preset's configuration with the CLI's overrides, or a clear CLI error naming the flag."""
     from agents.metis.config import MASKS
     from agents.metis.config import preset as get_preset
 
     if mask not in MASKS:
         fail(f"--mask {mask}: expected {one_of(MASKS)}")
+    overrides = {"mask": mask, "video_loss_weight": video_loss_weight}
+    if image_size is not None:
+        overrides |= {"image_height": image_size, "image_width": image_size}
+    if action_dim is not None:
+        overrides |= {"action_dim": action_dim, "action_ffn": 4 * action_dim}
     try:
-        return get_preset(preset, mask=mask, video_loss_weight=video_loss_weight)
+        return get_preset(preset, **overrides)
     except KeyError as err:
         fail(f"--preset {preset}: {message_of(err)}")
     except ValueError as err:
-        fail(f"--mask {mask}: {err}")
+        fail(f"{_flag_of(err)}: {err}")
+
+
+def _flag_of(err: ValueError) -> str:
+    """The CLI flag behind a config error (``MetisConfig.image_height: ...`` -> ``--image-size``)."""
+    text = str(err)
+    for field, flag in (("image_", "--image-size"), ("action_", "--action-dim"), ("mask", "--mask")):
+        if f"MetisConfig.{field}" in text:
+            return flag
+    return "--preset"
 
 
 def _train_in_job(ctx, suite, root, cache_dir, num_scenes, workers, config, options, out, resume, runtime) -> None:

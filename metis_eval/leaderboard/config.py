@@ -115,35 +115,45 @@ class Leaderboard:
         return out
 
 
-def _unknown(path: Path, where: str, found: set[str], allowed: set[str]) -> None:
+def reject_unknown(path: Path, where: str, found: set[str], allowed: set[str]) -> None:
+    """Raise for the first field of a TOML table that is not ``allowed``, with a "did you mean".
+
+    Raises:
+        LeaderboardConfigError: Naming the file, the table and the field.
+    """
     for key in sorted(found - allowed):
         close = difflib.get_close_matches(key, sorted(allowed), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else f"; expected one of {sorted(allowed)}"
         raise LeaderboardConfigError(f"{path}: {where}: unknown field {key!r}{hint}")
 
 
-def _typed(path: Path, where: str, value: Any, kind: type | tuple[type, ...], expected: str) -> Any:
-    if not isinstance(value, kind) or (isinstance(value, bool) and kind is int):
+def expect_type(path: Path, where: str, value: Any, kind: type | tuple[type, ...], expected: str) -> Any:
+    """``value`` if it is a ``kind`` (a bool is not an int here), else a config error naming the field.
+
+    Raises:
+        LeaderboardConfigError: Naming the file, the field, what was expected and what was found.
+    """
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind in (int, float)):
         raise LeaderboardConfigError(f"{path}: {where}: expected {expected}, found {value!r}")
     return value
 
 
 def _entry(path: Path, index: int, data: Any) -> Entry:
     where = f"entries[{index}]"
-    _typed(path, where, data, dict, "a table")
-    _unknown(path, where, set(data), _ENTRY)
+    expect_type(path, where, data, dict, "a table")
+    reject_unknown(path, where, set(data), _ENTRY)
     for key in ("name", "agent"):
         if key not in data:
             raise LeaderboardConfigError(f"{path}: {where}: missing field {key!r}")
-    name = _typed(path, f"{where}.name", data["name"], str, "a string")
-    agent = _typed(path, f"{where}.agent", data["agent"], str, "a string")
+    name = expect_type(path, f"{where}.name", data["name"], str, "a string")
+    agent = expect_type(path, f"{where}.agent", data["agent"], str, "a string")
     checkpoint = data.get("checkpoint")
     if checkpoint is not None:
-        checkpoint = _typed(path, f"{where}.checkpoint", checkpoint, str, "a path string")
+        checkpoint = expect_type(path, f"{where}.checkpoint", checkpoint, str, "a path string")
         checkpoint = str((path.parent / checkpoint) if not os.path.isabs(checkpoint) else Path(checkpoint))
-    options = _typed(path, f"{where}.options", data.get("options", {}), dict, "a table of agent options")
-    note = _typed(path, f"{where}.note", data.get("note", ""), str, "a string")
-    step_scores = _typed(path, f"{where}.step_scores", data.get("step_scores", False), bool, "true or false")
+    options = expect_type(path, f"{where}.options", data.get("options", {}), dict, "a table of agent options")
+    note = expect_type(path, f"{where}.note", data.get("note", ""), str, "a string")
+    step_scores = expect_type(path, f"{where}.step_scores", data.get("step_scores", False), bool, "true or false")
     return Entry(name, agent, checkpoint, tuple(sorted(options.items())), note, step_scores)
 
 
@@ -177,7 +187,7 @@ def _out(path: Path, data: dict[str, Any], out: str | os.PathLike | None) -> Pat
     if out is not None:
         return Path(out)
     if "out" in data:
-        return Path(_typed(path, "out", data["out"], str, "a path string"))
+        return Path(expect_type(path, "out", data["out"], str, "a path string"))
     return Path("runs") / "leaderboards" / path.stem
 
 
@@ -195,6 +205,20 @@ def _entries(path: Path, data: dict[str, Any], out: Path) -> tuple[Entry, ...]:
     return parsed
 
 
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file's top-level table.
+
+    Raises:
+        LeaderboardConfigError: For a missing file or invalid TOML, naming the file.
+    """
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise LeaderboardConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise LeaderboardConfigError(f"{path}: not valid TOML ({err})") from None
+
+
 def load_leaderboard(path: str | os.PathLike, out: str | os.PathLike | None = None) -> Leaderboard:
     """Read and check a leaderboard TOML file.
 
@@ -206,23 +230,18 @@ def load_leaderboard(path: str | os.PathLike, out: str | os.PathLike | None = No
         LeaderboardConfigError: Naming the file, the field, what was expected and what was found.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise LeaderboardConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise LeaderboardConfigError(f"{path}: not valid TOML ({err})") from None
-    _unknown(path, "top level", set(data), _TOP)
+    data = read_toml(path)
+    reject_unknown(path, "top level", set(data), _TOP)
     out = _out(path, data, out)
     parsed = _entries(path, data, out)
-    execution = _typed(path, "execution", data.get("execution", {}), dict, "a table")
-    _unknown(path, "execution", set(execution), _EXECUTION)
-    suites = _typed(path, "suites", data.get("suites", ["mini"]), list, "a list of suite names")
-    modes = _typed(path, "modes", data.get("modes", ["pseudo", "closed-loop"]), list, "a list of modes")
+    execution = expect_type(path, "execution", data.get("execution", {}), dict, "a table")
+    reject_unknown(path, "execution", set(execution), _EXECUTION)
+    suites = expect_type(path, "suites", data.get("suites", ["mini"]), list, "a list of suite names")
+    modes = expect_type(path, "modes", data.get("modes", ["pseudo", "closed-loop"]), list, "a list of modes")
     for mode in modes:
         if mode not in ("pseudo", "closed-loop"):
             raise LeaderboardConfigError(f"{path}: modes: expected 'pseudo' or 'closed-loop', found {mode!r}")
-    name = _typed(path, "name", data.get("name", path.stem), str, "a string")
+    name = expect_type(path, "name", data.get("name", path.stem), str, "a string")
     try:
         board = Leaderboard(
             name=name,

@@ -6,7 +6,7 @@ Values are fractions in [0, 1]; tables print them times 100, as the paper does.
 from __future__ import annotations
 
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -70,3 +70,20 @@ def bootstrap_ci(values: Sequence[float], *, samples: int = 1000, seed: int = 0)
     means = values[rng.integers(0, values.size, size=(samples, values.size))].mean(axis=1)
     low, high = np.percentile(means, [2.5, 97.5])
     return float(low), float(high)
+
+
+def paired_difference(a: Mapping[str, float], b: Mapping[str, float], *, expected: int = 0) -> dict[str, Any]:
+    """Mean per-scene difference ``a - b`` of two runs on the same scenes, with its 95% bootstrap interval.
+
+    Scenes are paired by id; a scene missing from one run counts 0 there (as in every headline),
+    and scenes missing from both (up to ``expected``) count 0 in both. The interval resamples
+    the scenes' differences (:func:`bootstrap_ci`), which keeps the pairing: it is far narrower
+    than the two runs' own intervals when the runs move together from scene to scene.
+
+    Returns:
+        ``difference`` (mean of a - b), ``ci95`` ([low, high]) and ``num_scenes``.
+    """
+    scenes = sorted(set(a) | set(b))
+    diff = np.array([a.get(s, 0.0) - b.get(s, 0.0) for s in scenes] + [0.0] * max(0, expected - len(scenes)))
+    low, high = bootstrap_ci(diff)
+    return {"difference": float(diff.mean()) if diff.size else 0.0, "ci95": [low, high], "num_scenes": int(diff.size)}
