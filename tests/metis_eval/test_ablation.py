@@ -75,11 +75,18 @@ def test_a_bad_config_names_the_file_and_the_field(tmp_path, text, message):
         load_ablation(path)
 
 
+def _without(table: str, column: str) -> list[list[str]]:
+    """The markdown table's rows without one column."""
+    rows = [line.split(" | ") for line in table.splitlines() if line.startswith("| ")]
+    index = rows[0].index(column)
+    return [row[:index] + row[index + 1 :] for row in rows]
+
+
 def _cells(data: dict) -> dict[tuple[str, str], dict]:
     return {(c["entry"], c["mode"]): c for c in data["cells"]}
 
 
-def test_the_quick_run_trains_scores_pairs_and_resumes_without_redoing_anything(tmp_path):
+def test_the_quick_run_trains_scores_pairs_and_resumes_only_what_was_left(tmp_path):
     ablation = load_ablation(CONFIG, quick=True, out=tmp_path / "abl")
     lines: list[str] = []
     data = run_ablation(ablation, echo=lines.append)
@@ -107,16 +114,26 @@ def test_the_quick_run_trains_scores_pairs_and_resumes_without_redoing_anything(
     assert table.count("\n| ") == len(names) + 1 and "(reference)" in table and "87.4 vs 88.8" in table
     assert (ablation.out / "scores" / "leaderboard.md").is_file()
 
-    # Run again: nothing is retrained (same files) and the same table comes out.
+    # Stopped after the default's first saved step (its state is kept, its checkpoint not yet
+    # written), then run again: only the default trains, from step 1, to the same weights; nothing
+    # else is retrained or rescored, and the same table comes out.
+    default = ablation.checkpoint_dir(ablation.default)
+    weights = (default / "model.safetensors").read_bytes()
     stamps = {v.name: os.stat(ablation.checkpoint_dir(v) / "model.safetensors").st_mtime_ns for v in ablation.variants}
+    assert json.loads((default / "train_state" / "progress.json").read_text())["step"] == 1
+    for name in ("config.json", "model.safetensors"):
+        (default / name).unlink()
     lines.clear()
     again = run_ablation(ablation, echo=lines.append)
-    assert all(line.startswith("trained: ") for line in lines) and len(lines) == 7
-    assert stamps == {
-        v.name: os.stat(ablation.checkpoint_dir(v) / "model.safetensors").st_mtime_ns for v in ablation.variants
-    }
+    trained = [line for line in lines if line.startswith("trained: ")]
+    assert len(trained) == 6 and any(line.startswith(f"training {ablation.default.name}: ") for line in lines)
+    assert json.loads((default / "config.json").read_text())["training"]["resumed_from_step"] == 1
+    assert (default / "model.safetensors").read_bytes() == weights  # resume is bit-exact on a CPU
+    for v in ablation.variants[1:]:
+        assert os.stat(ablation.checkpoint_dir(v) / "model.safetensors").st_mtime_ns == stamps[v.name]
     assert again["differences"] == data["differences"]
-    assert (ablation.out / "ablation.md").read_text() == table
+    # The same table, but for the default's training minutes (its resumed run took its own time).
+    assert _without(table, "train min") == _without((ablation.out / "ablation.md").read_text(), "train min")
 
 
 def test_a_checkpoint_trained_otherwise_is_refused_not_overwritten(tmp_path):
