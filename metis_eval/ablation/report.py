@@ -45,7 +45,7 @@ def _variant_of(ablation: Ablation, entry: str):
 
 def _changes(ablation: Ablation, variant, entry: str) -> str:
     if entry != variant.name:
-        return "steps " + entry.rsplit(", ", 1)[1].removesuffix(" steps")
+        return "steps " + entry.rsplit(", ", 1)[1].split()[0]
     return ", ".join(variant.changes(ablation.default)) or "the default"
 
 

@@ -118,9 +118,15 @@ def finished(ablation: Ablation, variant: Variant) -> bool:
     return True
 
 
+def prepare(ablation: Ablation, echo: Echo) -> None:
+    """Generate the training and scoring suites that are missing (or too small)."""
+    ensure_suite(ablation.train.suite, ablation.train.num_scenes, ablation.root, ablation.train.workers, echo)
+    for suite in ablation.score.suites:
+        ensure_suite(suite, ablation.score.num_scenes, ablation.root, ablation.score.workers, echo)
+
+
 def train_variants(ablation: Ablation, echo: Echo) -> None:
     """Train every variant that has no finished checkpoint (resuming any saved state)."""
-    ensure_suite(ablation.train.suite, ablation.train.num_scenes, ablation.root, ablation.train.workers, echo)
     for variant in ablation.variants:
         if finished(ablation, variant):
             echo(f"trained: {variant.name} ({ablation.checkpoint_dir(variant)})")
@@ -135,7 +141,8 @@ def entries(ablation: Ablation) -> tuple[Entry, ...]:
     score = ablation.score
     rows = [_entry(ablation, v, score.steps, v.name) for v in ablation.variants]
     default = ablation.default
-    rows += [_entry(ablation, default, k, f"{default.name}, {k} steps") for k in score.default_steps]
+    for k in score.default_steps:
+        rows.append(_entry(ablation, default, k, f"{default.name}, {k} step{'' if k == 1 else 's'}"))
     return tuple(rows)
 
 
@@ -186,18 +193,22 @@ def paired(board: Leaderboard, cells: list[dict[str, Any]], default: str) -> lis
     return out
 
 
-def run_ablation(ablation: Ablation, echo: Echo = print, progress: CellProgress | None = None) -> dict[str, Any]:
-    """Train, score and compare; writes ``out/ablation.{json,md}`` and returns the JSON data."""
+def score_variants(ablation: Ablation, progress: CellProgress | None = None) -> dict[str, Any]:
+    """Score the trained variants, pair each with the default; writes ``out/ablation.{json,md}``."""
     from metis_eval.ablation.report import write_tables
 
-    train_variants(ablation, echo)
-    for suite in ablation.score.suites:
-        ensure_suite(suite, ablation.score.num_scenes, ablation.root, ablation.score.workers, echo)
     board = leaderboard(ablation)
     cells, _ = run_leaderboard(board, progress)
     differences = paired(board, cells, ablation.default.name)
     trained = {v.name: _training_record(ablation, v) for v in ablation.variants}
     return write_tables(ablation, cells, differences, trained)
+
+
+def run_ablation(ablation: Ablation, echo: Echo = print, progress: CellProgress | None = None) -> dict[str, Any]:
+    """Generate what is missing, train every variant, score and compare them; returns the JSON data."""
+    prepare(ablation, echo)
+    train_variants(ablation, echo)
+    return score_variants(ablation, progress)
 
 
 def _training_record(ablation: Ablation, variant: Variant) -> dict[str, Any]:

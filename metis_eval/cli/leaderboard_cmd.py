@@ -6,7 +6,9 @@ importing this module (``metis-eval --help`` does) costs nothing.
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -41,10 +43,9 @@ def leaderboard(
     _exit(cells)
 
 
-def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dict[str, Any]], dict[str, Path]]:
-    """Run every cell with a progress bar per cell; a cell that cannot start is a one-line error."""
-    from metis_eval.leaderboard import EntryError, run_leaderboard
-
+@contextlib.contextmanager
+def cell_progress() -> Iterator[Callable[[str, int, int], None]]:
+    """A cell-progress callback: a bar per cell on a terminal, a line per finished cell in a log file."""
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
         tasks: dict[str, int] = {}
@@ -56,6 +57,14 @@ def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dic
             if not sys.stderr.isatty() and done == total:
                 console.print(Text(f"done: {label} ({total} scenes)"))
 
+        yield progress
+
+
+def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dict[str, Any]], dict[str, Path]]:
+    """Run every cell with a progress bar per cell; a cell that cannot start is a one-line error."""
+    from metis_eval.leaderboard import EntryError, run_leaderboard
+
+    with cell_progress() as progress:
         try:
             return run_leaderboard(board, progress, retry_failed=retry_failed)
         except EntryError as err:

@@ -87,9 +87,17 @@ def _cells(data: dict) -> dict[tuple[str, str], dict]:
 
 
 def test_the_quick_run_trains_scores_pairs_and_resumes_only_what_was_left(tmp_path):
+    from typer.testing import CliRunner
+
+    from metis_eval.cli.main import app
+
+    # The first run through the command `make ablation` uses (with --quick), the second in Python.
+    result = CliRunner().invoke(app, ["ablation", str(CONFIG), "--quick", "--out", str(tmp_path / "abl")])
+    assert result.exit_code == 0, result.output
     ablation = load_ablation(CONFIG, quick=True, out=tmp_path / "abl")
+    data = json.loads((ablation.out / "ablation.json").read_text())
+    assert "| asymmetric (default) |" in result.output  # the table is printed
     lines: list[str] = []
-    data = run_ablation(ablation, echo=lines.append)
 
     # Seven checkpoints, each with the architecture its variant asks for.
     models = {v.name: json.loads((ablation.checkpoint_dir(v) / "config.json").read_text()) for v in ablation.variants}
