@@ -1,8 +1,10 @@
 """The paired difference of two scored runs: mean per-scene EPDMS difference and its 95% interval.
 
-Usage: python benchmarks/paired_difference.py RUN_A RUN_B
+Usage: python benchmarks/paired_difference.py RUN_A RUN_B [--mode closed-loop]
 
-Each argument is a run directory written by ``metis-eval score`` (one run per directory). Scenes
+Each argument is a run directory written by ``metis-eval score`` or a leaderboard entry's folder.
+A folder that holds several runs (a leaderboard entry scored in both modes) needs ``--mode`` or a
+run named by its config hash (or a prefix of it) after a ``#``: ``runs/x/entry#1dce0a``. Scenes
 are paired by id; a scene missing from either run, or not scored, counts 0 there, as in every
 headline. The interval is the same seeded percentile bootstrap over scenes as the leaderboard's
 (``metis_eval.runs.summary.paired_difference``), applied to the per-scene differences.
@@ -20,22 +22,30 @@ from metis_eval.runs.store import ResultStore
 from metis_eval.runs.summary import paired_difference
 
 
-def scene_scores(run_dir: Path) -> tuple[dict, dict[str, float]]:
-    """(the run's config, scene id -> EPDMS) of the only run in ``run_dir``."""
-    with ResultStore(run_dir) as store:
-        configs = store.configs()
-        if len(configs) != 1:
-            raise SystemExit(f"{run_dir}: expected one run in results.sqlite, found {len(configs)}")
-        ((config_hash, config),) = configs.items()
+def _pick(where: str, configs: dict[str, dict], prefix: str, mode: str | None) -> tuple[str, dict]:
+    """The one run of a store that the hash prefix and mode select, or a clear exit naming the candidates."""
+    chosen = {h: c for h, c in configs.items() if h.startswith(prefix) and (mode is None or c["mode"] == mode)}
+    if len(chosen) != 1:
+        runs = ", ".join(f"{h[:12]} ({c['mode']}, {c.get('num_scenes') or 'all'} scenes)" for h, c in configs.items())
+        raise SystemExit(f"{where}: expected one run to match, found {len(chosen)} among: {runs}; add --mode or #HASH")
+    return next(iter(chosen.items()))
+
+
+def scene_scores(run: str, mode: str | None = None) -> tuple[dict, dict[str, float]]:
+    """(the run's config, scene id -> EPDMS) of the run ``run`` names (``DIR`` or ``DIR#HASH``)."""
+    directory, _, prefix = run.partition("#")
+    with ResultStore(Path(directory)) as store:
+        config_hash, config = _pick(run, store.configs(), prefix, mode)
         return config, {row.scene_id: row.epdms if row.outcome == "scored" else 0.0 for row in store.rows(config_hash)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_a", type=Path)
-    parser.add_argument("run_b", type=Path)
+    parser.add_argument("run_a")
+    parser.add_argument("run_b")
+    parser.add_argument("--mode", choices=("pseudo", "closed-loop"), help="Pick each folder's run in this mode.")
     args = parser.parse_args()
-    (config_a, a), (config_b, b) = scene_scores(args.run_a), scene_scores(args.run_b)
+    (config_a, a), (config_b, b) = scene_scores(args.run_a, args.mode), scene_scores(args.run_b, args.mode)
     scenes = sorted(set(a) | set(b))
     result = {
         "a": {"agent": config_a["agent"], "epdms": float(np.mean([a.get(s, 0.0) for s in scenes]))},
