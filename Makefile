@@ -52,7 +52,7 @@ checkpoint: setup
 		--seed 0 --workers 2 --threads 2 --out agents/metis/default
 
 # The paper's ablations on this benchmark (configs/ablation.toml): seven variants trained on one
-# budget, scored on navtest, each paired with the default. About 95 minutes on 2 cores; stop it
+# budget, scored on navtest, each paired with the default. About 85 minutes on 2 cores; stop it
 # at any point and run it again to continue. `--quick` (the same on mini) runs in `make test`.
 ablation: setup
 	$(BIN)/metis-eval ablation configs/ablation.toml
