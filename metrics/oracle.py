@@ -25,26 +25,12 @@ import numpy as np
 from metrics.aggregate import epdms
 from metrics.options import PlanError, ScoringOptions, validate_plan
 from metrics.pdm.planner import PdmResult
-from metrics.reference import reference_plan
+from metrics.reference import frame_world, is_logged_state, reference_drive, track_plans
 from metrics.scorer import V2_METRICS, score_proposals
-from metrics.world import FRAMES_V1, ScoringWorld, ego_history, map_layers, red_lights, remove_initial_overlaps
-from scenarios.kinematics import interpolate_plan, simulate_reference, tracking_start_state
+from metrics.world import FRAMES_V1, ScoringWorld, remove_initial_overlaps
 from scenarios.scenario import Scenario
 
 __all__ = ["best_candidate", "candidate_epdms", "is_logged_state"]
-
-
-def is_logged_state(scenario: Scenario, step: int, ego_state: np.ndarray) -> bool:
-    """Whether ``ego_state`` (11,) is exactly the scene's logged ego state at ``step``.
-
-    The state test :func:`metrics.scoring.score_stages` makes to decide a stage starts from the
-    log (which also asks ``step`` to be the scene's current index, to find its cached reference;
-    no cache is read here). A logged start is tracked with its steering and yaw rates zeroed
-    (NAVSIM's ``ego_status_to_ego_state``) and judged with the logged history.
-    """
-    if not 0 <= step < scenario.num_steps or not scenario.ego.valid[step]:
-        return False
-    return bool(np.array_equal(np.asarray(ego_state, dtype=np.float64), scenario.ego.states[step]))
 
 
 def candidate_epdms(
@@ -87,8 +73,9 @@ def candidate_epdms(
         raise ValueError(f"{scenario.id}: candidate_epdms: ego_state must be 11 finite values, found shape {ego.shape}")
     plans = _checked_candidates(candidates_local)
     step, logged = int(step), is_logged_state(scenario, int(step), ego)
-    reference = _reference_states(scenario, step, ego, options)
-    tracked = _track(plans, ego, logged, options)
+    # PDM-Closed sees the logged agents at ``step`` (frame 0), as the metric cache's references do.
+    reference = reference_drive(scenario, step, ego, scenario.tracks.window(step, 1), options)
+    tracked = track_plans(plans, np.broadcast_to(ego, (len(plans), 11)), options, logged=logged)
     columns = _scored(scenario, step, ego, reference, tracked, logged)
     return np.asarray(epdms(columns | {"ec": None}), dtype=np.float64)
 
@@ -113,31 +100,6 @@ def _checked_candidates(candidates_local: object) -> np.ndarray:
     return np.stack([validate_plan(plan, f"candidate {i}") for i, plan in enumerate(array)])
 
 
-def _reference_states(
-    scenario: Scenario, step: int, ego: np.ndarray, options: ScoringOptions
-) -> tuple[PdmResult, np.ndarray]:
-    """(PDM-Closed's plan, (41, 11) it tracked from ``ego``), as the metric cache builds them.
-
-    PDM-Closed sees the logged agents at ``step`` (frame 0 only) and, as in
-    :func:`metrics.reference.build_references`, its plan is tracked from the start with zeroed
-    steering and yaw rates whether or not the ego is on the log.
-    """
-    plan = reference_plan(scenario, step, ego, scenario.tracks.window(step, 1), options)
-    states = simulate_reference(plan.reference_poses[None], tracking_start_state(ego), options.lqr_params)[0]
-    return plan, states
-
-
-def _track(plans: np.ndarray, ego: np.ndarray, logged: bool, options: ScoringOptions) -> np.ndarray:
-    """(N, 41, 11) the plans tracked for 4 s from ``ego`` in one call (:func:`metrics.scoring.simulate_from`).
-
-    A logged start zeroes the steering and yaw rates first, as NAVSIM does; elsewhere the ego's
-    true steering carries over, as it does in closed loop.
-    """
-    start = tracking_start_state(ego) if logged else ego
-    starts = np.broadcast_to(start, (len(plans), 11))
-    return simulate_reference(interpolate_plan(plans, starts), starts, options.lqr_params)
-
-
 def _scored(
     scenario: Scenario,
     step: int,
@@ -156,10 +118,7 @@ def _scored(
     plan, reference_states = reference
     n = len(tracked)
     frames = remove_initial_overlaps(scenario.tracks.window(step, FRAMES_V1), ego)
-    layers = map_layers(scenario.roadmap, scenario.route)
-    red = red_lights(scenario, layers, step, frames.num_steps)
-    history = ego_history(scenario, step) if logged else None
-    one = ScoringWorld.single(layers, plan.context.view, frames, red, history)
+    one = frame_world(scenario, step, frames, plan, "log" if logged else None)
     world = ScoringWorld.stack([one] * n).with_proposals(np.tile(np.arange(n), 2))
     states = np.concatenate([np.repeat(reference_states[None], n, axis=0), tracked])
     results, _ = score_proposals(states, world, V2_METRICS)

@@ -82,10 +82,38 @@ def reference_plan(
     return pdm_closed(scenario.roadmap, scenario.route, ego_state, frames, is_red, lqr=options.lqr_params)
 
 
-def track_plans(plans: np.ndarray, starts: np.ndarray, options: ScoringOptions) -> np.ndarray:
-    """(P, 41, 11) plans (P, 8, 3) in the ego frames of logged states (P, 11), tracked in one call."""
-    start = tracking_start_state(starts)
+def track_plans(plans: np.ndarray, starts: np.ndarray, options: ScoringOptions, *, logged: bool = True) -> np.ndarray:
+    """(P, 41, 11) plans (P, 8, 3) in the ego frames of states (P, 11), tracked in one call.
+
+    A logged state starts with zeroed steering and yaw rates, as NAVSIM does; any other state
+    (closed loop, off the log) keeps the ego's true steering.
+    """
+    start = tracking_start_state(starts) if logged else np.asarray(starts, dtype=np.float64)
     return simulate_reference(interpolate_plan(plans, start), start, options.lqr_params)
+
+
+def is_logged_state(scenario: Scenario, step: int, ego_state: np.ndarray) -> bool:
+    """Whether ``ego_state`` (11,) is exactly the scene's logged ego state at ``step``.
+
+    A logged start is tracked with its steering and yaw rates zeroed (NAVSIM's
+    ``ego_status_to_ego_state``) and judged with the logged history.
+    """
+    if not 0 <= step < scenario.num_steps or not scenario.ego.valid[step]:
+        return False
+    return bool(np.array_equal(np.asarray(ego_state, dtype=np.float64), scenario.ego.states[step]))
+
+
+def reference_drive(
+    scenario: Scenario, start: int, ego_state: np.ndarray, frames: Tracks, options: ScoringOptions
+) -> tuple[PdmResult, np.ndarray]:
+    """(PDM-Closed's plan from ``ego_state``, (41, 11) it tracked from there), EP's reference off the cache.
+
+    The plan is tracked from the start with zeroed steering and yaw rates whether or not the ego is
+    on the log, as :func:`build_references` does.
+    """
+    plan = reference_plan(scenario, start, ego_state, frames, options)
+    states = simulate_reference(plan.reference_poses[None], tracking_start_state(ego_state), options.lqr_params)[0]
+    return plan, states
 
 
 def traffic_frames(
@@ -104,9 +132,9 @@ def traffic_frames(
 
 
 def frame_world(
-    scenario: Scenario, start: int, frames: Tracks, reference: FrameReference, history: np.ndarray | str | None
+    scenario: Scenario, start: int, frames: Tracks, pdm: PdmResult, history: np.ndarray | str | None
 ) -> ScoringWorld:
-    """One frame's world: PDM-Closed's view of the map, these agents, the lights, the ego's past.
+    """One frame's world: PDM-Closed's view of the map (from its plan), these agents, the lights, the ego's past.
 
     Args:
         history: ``"log"`` (the logged past), None (HC = 1) or (14, 11) states.
@@ -114,7 +142,7 @@ def frame_world(
     layers = map_layers(scenario.roadmap, scenario.route)
     past = ego_history(scenario, start) if isinstance(history, str) else history
     red = red_lights(scenario, layers, start, frames.num_steps)
-    return ScoringWorld.single(layers, reference.pdm.context.view, frames, red, past)
+    return ScoringWorld.single(layers, pdm.context.view, frames, red, past)
 
 
 def build_references(specs: Sequence[FrameSpec], options: ScoringOptions) -> list[FrameReference]:
@@ -149,7 +177,7 @@ def _scored_alone(
     """The references scored alone in their log-replay worlds (history from the log), one call."""
     scenes, starts = [spec.scenario for spec in specs], [ref.start for ref in references]
     worlds = [
-        frame_world(spec.scenario, ref.start, frames, ref, "log")
+        frame_world(spec.scenario, ref.start, frames, ref.pdm, "log")
         for spec, ref, frames in zip(specs, references, traffic_frames(scenes, starts, None, options), strict=True)
     ]
     world = ScoringWorld.stack(worlds).with_proposals(np.arange(len(worlds)))
@@ -174,7 +202,7 @@ def _with_humans(
     states = track_plans(np.array([plans[i] for i in rows]), np.array([references[i].ego_state for i in rows]), options)
     scenes, starts = [specs[i].scenario for i in rows], [references[i].start for i in rows]
     worlds = [
-        frame_world(scene, start, frames, references[i], None)
+        frame_world(scene, start, frames, references[i].pdm, None)
         for i, scene, start, frames in zip(
             rows, scenes, starts, traffic_frames(scenes, starts, states, options), strict=True
         )

@@ -36,7 +36,9 @@ from metrics.reference import (
     STAGE1,
     FrameReference,
     frame_world,
+    is_logged_state,
     logged_human_stage,
+    reference_drive,
     reference_plan,
     track_plans,
     traffic_frames,
@@ -152,7 +154,7 @@ def score_frames(
     agents = track_plans(np.asarray(plans, dtype=np.float64), egos, options)
     frames = traffic_frames([spec.scenario for spec in specs], [ref.start for ref in references], agents, options)
     worlds = [
-        frame_world(spec.scenario, ref.start, agents_k, ref, "log")
+        frame_world(spec.scenario, ref.start, agents_k, ref.pdm, "log")
         for spec, ref, agents_k in zip(specs, references, frames, strict=True)
     ]
     world, w = ScoringWorld.stack(worlds), len(worlds)
@@ -513,12 +515,10 @@ def _stage_reference(stage: DrivenStage, options: ScoringOptions):
     A stage from the logged start takes all three from the cached reference of that frame.
     """
     scenario, start, ego = stage.scenario, stage.start, stage.executed[0]
-    logged = start == scenario.current_index and np.array_equal(ego, scenario.ego.states[start])
-    if logged and stage.human:
+    if stage.human and start == scenario.current_index and is_logged_state(scenario, start, ego):
         (cached,) = references_for([FrameSpec(STAGE1, scenario)], options)
         return cached.pdm, cached.reference_states, cached.human
-    plan = reference_plan(scenario, start, ego, stage.frames, options)
-    states = simulate_reference(plan.reference_poses[None], tracking_start_state(ego), options.lqr_params)[0]
+    plan, states = reference_drive(scenario, start, ego, stage.frames, options)
     return plan, states, (logged_human_stage(scenario, start, plan, options) if stage.human else None)
 
 
