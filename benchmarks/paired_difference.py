@@ -36,7 +36,7 @@ def scene_scores(run: str, mode: str | None = None) -> tuple[dict, dict[str, flo
     directory, _, prefix = run.partition("#")
     with ResultStore(Path(directory)) as store:
         config_hash, config = _pick(run, store.configs(), prefix, mode)
-        return config, {row.scene_id: row.epdms if row.outcome == "scored" else 0.0 for row in store.rows(config_hash)}
+        return config, store.epdms_by_scene(config_hash)
 
 
 def main() -> None:

@@ -226,3 +226,32 @@ def preset(name: str, **overrides: Any) -> MetisConfig:
         hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
         raise KeyError(f"unknown Metis preset {name!r}{hint} Known presets: {', '.join(PRESETS)}")
     return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
+
+
+def training_config(
+    name: str,
+    *,
+    mask: str = "asymmetric",
+    video_loss_weight: float = 1.0,
+    image_size: int | None = None,
+    action_dim: int | None = None,
+) -> MetisConfig:
+    """A preset with the factors ``metis-eval train`` (and the ablation) set on it.
+
+    Args:
+        name: Preset name.
+        mask: Attention mask.
+        video_loss_weight: lambda (0: no co-training with video).
+        image_size: Square model input in px (None: the preset's).
+        action_dim: Action-expert width; its FFN is 4x, as in both presets (None: the preset's).
+
+    Raises:
+        KeyError: Unknown preset, with close matches.
+        ValueError: Naming the ``MetisConfig`` field that does not fit.
+    """
+    overrides: dict[str, Any] = {"mask": mask, "video_loss_weight": video_loss_weight}
+    if image_size is not None:
+        overrides |= {"image_height": image_size, "image_width": image_size}
+    if action_dim is not None:
+        overrides |= {"action_dim": action_dim, "action_ffn": 4 * action_dim}
+    return preset(name, **overrides)

@@ -113,6 +113,23 @@ class Variant:
 
 
 @dataclasses.dataclass(frozen=True)
+class Row:
+    """One row of the ablation's table: a trained variant scored at some number of denoising steps.
+
+    Attributes:
+        name: Row name (also the leaderboard entry's name and folder).
+        variant: The checkpoint it scores.
+        steps: Denoising steps.
+        primary: The variant's own row (at the scoring steps), not one of the default's extra step counts.
+    """
+
+    name: str
+    variant: Variant
+    steps: int
+    primary: bool
+
+
+@dataclasses.dataclass(frozen=True)
 class Ablation:
     """A parsed ablation config.
 
@@ -143,6 +160,13 @@ class Ablation:
     def default(self) -> Variant:
         """The variant every other is compared with."""
         return self.variants[0]
+
+    def rows(self) -> tuple[Row, ...]:
+        """Every variant at the scoring steps, then the default at each further step count."""
+        rows = [Row(v.name, v, self.score.steps, True) for v in self.variants]
+        for k in self.score.default_steps:
+            rows.append(Row(f"{self.default.name}, {k} step{'' if k == 1 else 's'}", self.default, k, False))
+        return tuple(rows)
 
     def checkpoint_dir(self, variant: Variant) -> Path:
         """Where a variant's checkpoint (and its resumable training state) lives."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from metis_eval.ablation.config import Ablation
+from metis_eval.ablation.config import Ablation, Row
 
 
 def _pct(value: float) -> str:
@@ -36,17 +36,10 @@ def _loss(value: float | None) -> str:
     return "" if value is None else f"{value:.3f}"
 
 
-def _variant_of(ablation: Ablation, entry: str):
-    for variant in ablation.variants:
-        if entry == variant.name or entry.startswith(f"{variant.name}, "):
-            return variant
-    raise KeyError(entry)
-
-
-def _changes(ablation: Ablation, variant, entry: str) -> str:
-    if entry != variant.name:
-        return "steps " + entry.rsplit(", ", 1)[1].split()[0]
-    return ", ".join(variant.changes(ablation.default)) or "the default"
+def _changes(ablation: Ablation, row: Row) -> str:
+    if not row.primary:
+        return f"steps {row.steps}"
+    return ", ".join(row.variant.changes(ablation.default)) or "the default"
 
 
 def _plural(count: int, word: str) -> str:
@@ -62,16 +55,15 @@ def suite_table(ablation: Ablation, suite: str, cells, differences, trained) -> 
     head += [col for mode in modes for col in (f"{mode} EPDMS [95% CI]", f"{mode} vs default [95% CI]")]
     head += ["paper (navtest EPDMS)", "train min", "action loss", "video loss"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    names = list(dict.fromkeys(c["entry"] for c in cells if c["suite"] == suite))
-    for name in names:
-        variant = _variant_of(ablation, name)
-        record = trained.get(variant.name, {}) if name == variant.name else {}
-        row = [name, _changes(ablation, variant, name)]
+    for row in ablation.rows():
+        record = trained.get(row.variant.name, {}) if row.primary else {}
+        cols = [row.name, _changes(ablation, row)]
+        reference = row.primary and row.variant == ablation.default
         for mode in modes:
-            row += [_score(by_key[(name, mode)]), _delta(deltas[(name, mode)], name == ablation.default.name)]
-        row += [variant.paper if name == variant.name else "", _minutes(record.get("wall_time_s"))]
-        row += [_loss(record.get("final_action_loss")), _loss(record.get("final_video_loss"))]
-        lines.append("| " + " | ".join(row) + " |")
+            cols += [_score(by_key[(row.name, mode)]), _delta(deltas[(row.name, mode)], reference)]
+        cols += [row.variant.paper if row.primary else "", _minutes(record.get("wall_time_s"))]
+        cols += [_loss(record.get("final_action_loss")), _loss(record.get("final_video_loss"))]
+        lines.append("| " + " | ".join(cols) + " |")
     return lines
 
 

@@ -7,7 +7,6 @@ one resumes from its saved training state, and scoring resumes through the run s
 
 from __future__ import annotations
 
-import json
 import shlex
 import subprocess
 import sys
@@ -15,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from metis_eval.ablation.config import Ablation, Variant
+from metis_eval.ablation.config import Ablation, Row, Variant
 from metis_eval.leaderboard.config import Entry, Leaderboard
 from metis_eval.leaderboard.run import CellProgress, run_leaderboard
 from metis_eval.runs.config import Execution
@@ -76,14 +75,15 @@ def train_command(ablation: Ablation, variant: Variant) -> list[str]:
 
 def _expected(ablation: Ablation, variant: Variant) -> dict[str, Any]:
     """What a finished checkpoint of ``variant`` must record (model fields and training options)."""
-    from agents.metis.config import preset
+    from agents.metis.config import training_config
 
-    overrides: dict[str, Any] = {"mask": variant.mask, "video_loss_weight": variant.video_loss_weight}
-    if variant.action_dim is not None:
-        overrides |= {"action_dim": variant.action_dim, "action_ffn": 4 * variant.action_dim}
-    if variant.image_size is not None:
-        overrides |= {"image_height": variant.image_size, "image_width": variant.image_size}
-    model = preset("tiny", **overrides).to_dict()
+    model = training_config(
+        "tiny",
+        mask=variant.mask,
+        video_loss_weight=variant.video_loss_weight,
+        image_size=variant.image_size,
+        action_dim=variant.action_dim,
+    ).to_dict()
     budget = ablation.train
     options = {"steps": budget.steps, "codec_steps": budget.codec_steps, "batch_size": budget.batch_size}
     return {"model": model, "options": options | {"seed": budget.seed}, "suite": budget.suite}
@@ -137,20 +137,15 @@ def train_variants(ablation: Ablation, echo: Echo) -> None:
 
 
 def entries(ablation: Ablation) -> tuple[Entry, ...]:
-    """One leaderboard entry per variant at the scoring steps, then the default at each further step count."""
-    score = ablation.score
-    rows = [_entry(ablation, v, score.steps, v.name) for v in ablation.variants]
-    default = ablation.default
-    for k in score.default_steps:
-        rows.append(_entry(ablation, default, k, f"{default.name}, {k} step{'' if k == 1 else 's'}"))
-    return tuple(rows)
+    """The leaderboard entry of every row of the ablation's table."""
+    return tuple(_entry(ablation, row) for row in ablation.rows())
 
 
-def _entry(ablation: Ablation, variant: Variant, steps: int, name: str) -> Entry:
+def _entry(ablation: Ablation, row: Row) -> Entry:
     # A joint-mask model's actions attend the future video, so it can only be sampled with it.
-    options = {"steps": steps} | ({"with_video": True} if variant.mask == "joint" else {})
-    note = f"{variant.name}: {', '.join(variant.changes(ablation.default)) or 'the default'}"
-    return Entry(name, "metis", str(ablation.checkpoint_dir(variant)), tuple(sorted(options.items())), note)
+    options = {"steps": row.steps} | ({"with_video": True} if row.variant.mask == "joint" else {})
+    note = f"{row.variant.name}: {', '.join(row.variant.changes(ablation.default)) or 'the default'}"
+    return Entry(row.name, "metis", str(ablation.checkpoint_dir(row.variant)), tuple(sorted(options.items())), note)
 
 
 def leaderboard(ablation: Ablation) -> Leaderboard:
@@ -174,9 +169,9 @@ def leaderboard(ablation: Ablation) -> Leaderboard:
 
 
 def scene_epdms(run_dir: Path, config_hash: str) -> dict[str, float]:
-    """Scene id -> EPDMS of one run (a scene that did not score counts 0, as in every headline)."""
+    """Scene id -> EPDMS of one run in ``run_dir`` (a scene that did not score counts 0)."""
     with ResultStore(run_dir) as store:
-        return {row.scene_id: row.epdms if row.outcome == "scored" else 0.0 for row in store.rows(config_hash)}
+        return store.epdms_by_scene(config_hash)
 
 
 def paired(board: Leaderboard, cells: list[dict[str, Any]], default: str) -> list[dict[str, Any]]:
@@ -213,8 +208,10 @@ def run_ablation(ablation: Ablation, echo: Echo = print, progress: CellProgress 
 
 def _training_record(ablation: Ablation, variant: Variant) -> dict[str, Any]:
     """The variant's command and what its checkpoint says about its training (time, losses)."""
+    from agents.metis.checkpoint import read_config
+
     directory = ablation.checkpoint_dir(variant)
-    training = json.loads((directory / "config.json").read_text())["training"]
+    training = read_config(directory).get("training", {})
     keys = ("wall_time_s", "final_action_loss", "final_video_loss", "codec_loss", "num_samples", "samples_per_s")
     return {"checkpoint": str(directory), "command": shown(train_command(ablation, variant))} | {
         k: training.get(k) for k in keys

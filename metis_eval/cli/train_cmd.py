@@ -91,18 +91,14 @@ def train(
 
 def _config(preset: str, mask: str, video_loss_weight: float, image_size: int | None, action_dim: int | None):
     """The preset's configuration with the CLI's overrides, or a clear CLI error naming the flag."""
-    from agents.metis.config import MASKS
-    from agents.metis.config import preset as get_preset
+    from agents.metis.config import MASKS, training_config
 
     if mask not in MASKS:
         fail(f"--mask {mask}: expected {one_of(MASKS)}")
-    overrides = {"mask": mask, "video_loss_weight": video_loss_weight}
-    if image_size is not None:
-        overrides |= {"image_height": image_size, "image_width": image_size}
-    if action_dim is not None:
-        overrides |= {"action_dim": action_dim, "action_ffn": 4 * action_dim}
     try:
-        return get_preset(preset, **overrides)
+        return training_config(
+            preset, mask=mask, video_loss_weight=video_loss_weight, image_size=image_size, action_dim=action_dim
+        )
     except KeyError as err:
         fail(f"--preset {preset}: {message_of(err)}")
     except ValueError as err:

@@ -174,6 +174,10 @@ class ResultStore:
         rows = self._db.execute("SELECT scene_id FROM scenes WHERE config_hash = ?", (config_hash,))
         return {r[0] for r in rows}
 
+    def epdms_by_scene(self, config_hash: str) -> dict[str, float]:
+        """Scene id -> EPDMS of a run's rows (a scene that did not score counts 0, as in every headline)."""
+        return {row.scene_id: row.epdms if row.outcome == "scored" else 0.0 for row in self.rows(config_hash)}
+
     def rows(self, config_hash: str, *, check: bool = True) -> list[SceneRow]:
         """A run's rows in scene-id order.
 
