@@ -64,6 +64,9 @@ def train(
         str, typer.Option(help="Recompute MoT layers in backward: auto (on for paper), on or off.")
     ] = "auto",
     loader_workers: Annotated[int, typer.Option(min=0, help="DataLoader processes preparing batches.")] = 0,
+    recovery_starts: Annotated[
+        int, typer.Option(min=0, help="Perturbed recovery starts per logged start in the training data.")
+    ] = 1,
 ) -> None:
     """Train a Metis checkpoint (safetensors + JSON) on a scenario suite."""
     import torch
@@ -84,7 +87,8 @@ def train(
     except ValueError as err:
         fail(str(err))
     try:
-        _train_in_job(ctx, suite, root, cache_dir, num_scenes, workers, config, options, out, resume, runtime)
+        data_args = (suite, root, cache_dir, num_scenes, workers, recovery_starts)
+        _train_in_job(ctx, data_args, config, options, out, resume, runtime)
     finally:
         distributed.shutdown(runtime.env)
 
@@ -114,14 +118,19 @@ def _flag_of(err: ValueError) -> str:
     return "--preset"
 
 
-def _train_in_job(ctx, suite, root, cache_dir, num_scenes, workers, config, options, out, resume, runtime) -> None:
-    """Data (rank 0 first), training, and the final line (rank 0 only)."""
+def _train_in_job(ctx, data_args, config, options, out, resume, runtime) -> None:
+    """Data (rank 0 first), training, and the final line (rank 0 only).
+
+    ``data_args`` is (suite, root, cache_dir, num_scenes, workers, recovery_starts).
+    """
     from agents.metis.train import train as run_training
     from metis_eval.training.data import DataSpec
 
     preset, mask, main = config.preset, config.mask, runtime.env.is_main
     out = out or Path("out") / f"metis-{preset}-{mask}"
-    spec = DataSpec(image_height=config.image_height, image_width=config.image_width, seed=options.seed)
+    suite, root, cache_dir, num_scenes, workers, recovery_starts = data_args
+    size = dict(image_height=config.image_height, image_width=config.image_width)
+    spec = DataSpec(**size, perturbed=recovery_starts, seed=options.seed)
     data, key = _job_training_data(runtime.env, suite, root, spec, cache_dir, num_scenes, workers)
     metadata = {
         "suite": suite,
