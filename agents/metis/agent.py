@@ -13,6 +13,7 @@ import torch
 from agents.base import BaseAgent
 from agents.human import HumanAgent
 from agents.metis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from agents.metis.consistency import PlanMemory
 from agents.metis.device import resolve_device, resolve_dtype
 from agents.metis.sampling import ORACLE_SELECTIONS, SELECTIONS, medoid, oracle_ade
 from agents.types import Observation, Trajectory
@@ -59,6 +60,10 @@ class MetisAgent(BaseAgent):
             stay float32). Plans are bit-identical to earlier versions only on the CPU in float32.
         compile: ``torch.compile`` the model (the first plan pays the compilation; needs a C
             compiler on the CPU); plans are then close to, not bit-identical with, eager plans.
+        consistency: Temporal ensembling weight in [0, 1): in a scene the agent drives in closed
+            loop, each new plan keeps this share of the previous one (re-timed to now, see
+            :mod:`agents.metis.consistency`), so consecutive plans agree. 0 (default) plans every
+            round independently; pseudo mode always does.
     """
 
     name = "metis"
@@ -80,7 +85,10 @@ class MetisAgent(BaseAgent):
         device: str = "auto",
         dtype: str = "auto",
         compile: bool = False,
+        consistency: float = 0.0,
     ) -> None:
+        if not 0.0 <= float(consistency) < 1.0:
+            raise ValueError(f"metis: consistency: expected a weight in [0, 1), found {consistency}")
         if int(steps) < 1 or int(num_samples) < 1:
             raise ValueError(f"metis: steps and num_samples must be at least 1, found {steps} and {num_samples}")
         _check_selection(selection)
@@ -116,6 +124,11 @@ class MetisAgent(BaseAgent):
             self.name = f"metis[oracle best-of-{self.num_samples}]"
             self.sensors = frozenset({"camera", "privileged"})
         self._expert = HumanAgent()
+        self.memory = PlanMemory(float(consistency))
+
+    def reset(self, info) -> None:
+        """Start a scene: its previous plans are forgotten (and kept from now on in closed loop)."""
+        self.memory.reset(str(info.get("scene_id")), info.get("mode") == "closed-loop")
 
     def act(self, observation: Observation) -> Trajectory:
         """One plan."""
@@ -144,7 +157,14 @@ class MetisAgent(BaseAgent):
             group = list(observations[start : start + size])
             padded = group + [group[-1]] * (size - len(group))
             plans += self._plan_group(padded)[: len(group)]
-        return plans
+        return [self._ensembled(obs, plan) for obs, plan in zip(observations, plans, strict=True)]
+
+    def _ensembled(self, observation: Observation, plan: Trajectory) -> Trajectory:
+        """The plan blended with the scene's previous one where the memory applies (after padding is cut)."""
+        poses, blended = self.memory.apply(observation.scene_id, observation.time_s, observation.history, plan.poses)
+        if self.memory.weight == 0.0:
+            return plan
+        return Trajectory(poses, {**plan.info, "consistency": self.memory.weight, "blended": blended})
 
     def _check(self, observation: Observation) -> None:
         """Refuse an observation without what the agent reads, naming the scene."""

@@ -512,12 +512,19 @@ def observe(state: SimState, sensors: Sensors | None = None, *, privileged: bool
 
 
 def ego_pose_history(state: SimState) -> np.ndarray:
-    """(4, 3) ego poses at -1.5, -1.0, -0.5 and 0 s in the current ego frame."""
+    """(4, 3) ego poses at -1.5, -1.0, -0.5 and 0 s in the current ego frame.
+
+    Before the stage's start the poses come from the stage's history (the driven stage 1 when
+    stage 2 continues a closed-loop drive, else the log), and from the log beyond it.
+    """
     poses = []
     for offset in HISTORY_OFFSETS:
         k = state.step + offset
+        before = k - (state.start + HISTORY_OFFSETS[0])  # the history holds steps start-15 .. start-2
         if k >= state.start:
             poses.append(state.ego[k - state.start, :3])
+        elif state.history is not None and 0 <= before < len(state.history):
+            poses.append(state.history[before, :3])
         elif k >= 0 and state.scenario.ego.valid[k]:
             poses.append(state.scenario.ego.states[k, :3])
         else:

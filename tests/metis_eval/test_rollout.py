@@ -69,3 +69,58 @@ def test_batched_lockstep_equals_one_by_one(mini):
     alone = [rollout(agent, scene, RolloutOptions(step_scores=False)).epdms for scene in mini[:4]]
     batched = [r.epdms for r in run_scenes(agent, mini[:4], RolloutOptions(step_scores=False, batch_size=4))]
     assert alone == batched
+
+
+class Recorder(BaseAgent):
+    """Constant velocity that keeps every observation (it drifts off the log, as a driven ego does)."""
+
+    name = "recorder"
+
+    def __init__(self):
+        self.inner, self.seen = make_agent("constant_velocity"), []
+
+    def act(self, observation):
+        self.seen.append(observation)
+        return self.inner.act(observation)
+
+
+def test_stage_two_history_is_the_driven_past_not_the_log(mini):
+    agent = Recorder()
+    rollout(agent, mini[3], RolloutOptions(mode="closed-loop", step_scores=False))
+    by_time = {round(o.time_s, 3): o for o in agent.seen}
+    before, first = by_time[3.5], by_time[4.0]  # the last round of stage 1, the first of stage 2
+    # the pose at 3.0 s seen from 3.5 s, carried into the 4.0 s frame by the 3.5 s pose, is what
+    # the 4.0 s observation holds for 3.0 s: only true if both histories are the same (driven) past
+    from scenarios.geometry import to_world
+
+    np.testing.assert_allclose(to_world(before.history[-2], first.history[-2]), first.history[-3], atol=1e-9)
+
+
+class Spy(BaseAgent):
+    """Forwards to an agent and keeps the info of every plan it returns."""
+
+    name = "spy"
+
+    def __init__(self, inner):
+        self.inner, self.sensors, self.infos = inner, inner.sensors, []
+
+    def reset(self, info):
+        self.inner.reset(info)
+
+    def act_batch(self, observations):
+        plans = self.inner.act_batch(observations)
+        self.infos += [(o.time_s, p.info) for o, p in zip(observations, plans, strict=True)]
+        return plans
+
+
+def test_metis_blends_consecutive_plans_only_in_closed_loop(mini):
+    spy = Spy(make_agent("metis", steps=2, consistency=0.5))
+    closed = rollout(spy, mini[0], RolloutOptions(mode="closed-loop", step_scores=False))
+    assert closed.scored
+    blended = [round(t, 3) for t, info in spy.infos if info["blended"]]
+    assert blended == [0.5 * k for k in range(1, 16)]  # every round after the first, across the stages
+    spy.infos.clear()
+    pseudo = rollout(spy, mini[0], RolloutOptions(mode="pseudo", step_scores=False))
+    assert spy.infos and not any(info["blended"] for _, info in spy.infos)
+    plain = rollout(make_agent("metis", steps=2), mini[0], RolloutOptions(mode="pseudo", step_scores=False))
+    assert pseudo.epdms == plain.epdms  # pseudo frames are planned independently, as NAVSIM plans them
