@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metis_eval.runs.store import ResultStore
+from metis_eval.runs.store import DB_NAME, ResultStore
 from metis_eval.runs.summary import paired_difference
 
 
@@ -34,6 +34,8 @@ def _pick(where: str, configs: dict[str, dict], prefix: str, mode: str | None) -
 def scene_scores(run: str, mode: str | None = None) -> tuple[dict, dict[str, float]]:
     """(the run's config, scene id -> EPDMS) of the run ``run`` names (``DIR`` or ``DIR#HASH``)."""
     directory, _, prefix = run.partition("#")
+    if not (Path(directory) / DB_NAME).is_file():  # opening a store would create an empty one there
+        raise SystemExit(f"{directory}: no {DB_NAME} (not a run directory or leaderboard entry folder)")
     with ResultStore(Path(directory)) as store:
         config_hash, config = _pick(run, store.configs(), prefix, mode)
         return config, store.epdms_by_scene(config_hash)

@@ -1,0 +1,22 @@
+"""benchmarks/paired_difference.py reads run folders and never creates one."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "paired_difference.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("paired_difference", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_folder_that_is_not_a_run_is_named_and_left_alone(tmp_path):
+    missing = tmp_path / "runs" / "no such entry"
+    with pytest.raises(SystemExit, match=r"no such entry: no results.sqlite \(not a run directory"):
+        _script().scene_scores(str(missing))
+    assert not missing.exists()  # opening a store there would have created an empty database
