@@ -23,10 +23,12 @@ from agents.types import Observation
 GOLDEN = Path(__file__).resolve().parent / "fixtures" / "golden" / "metis_plans_cpu.json"
 SCENES = ("mini-00000-following", "mini-00003-cut_in")
 VARIANTS: dict[str, dict] = {
-    "steps2": {"steps": 2},
-    "steps2_with_video": {"steps": 2, "with_video": True},
+    "steps2": {"steps": 2, "num_samples": 1},
+    "steps2_with_video": {"steps": 2, "with_video": True, "num_samples": 1},
+    "defaults": {},
 }
-"""Agent options of each stored set of plans (the other options are the agent's defaults)."""
+"""Agent options of each stored set of plans (the other options are the agent's defaults;
+``defaults`` is the shipped setting, 10 steps and best-of-6 by medoid)."""
 THREADS = 1
 """torch CPU threads of the golden run: float32 reductions split differently over 1 and 2 threads
 (measured: plans differ by 4.4e-6 m), so the plans are bit-identical only at a fixed thread count;

@@ -29,7 +29,9 @@ class MetisAgent(BaseAgent):
     Args:
         checkpoint: Checkpoint directory (default: the shipped tiny checkpoint).
         steps: Euler denoising steps K (the paper's 10; 2 is its fast setting).
-        num_samples: Plans sampled per observation (best-of-N when above 1).
+        num_samples: Plans sampled per observation (best-of-N when above 1). The default, 6 by
+            medoid, and ``consistency=0.5`` are the settings measured best for the shipped
+            checkpoint in closed loop (README, "How it drives"); 1 and 0 give the plain sampler.
         selection: Best-of-N rule: ``medoid`` (the consensus sample), or an oracle that reads the
             ground truth (so the agent asks for the privileged sensor, and its name and every plan
             say "oracle"): ``oracle_ade``, the sample closest to the logged expert, or
@@ -62,8 +64,8 @@ class MetisAgent(BaseAgent):
             compiler on the CPU); plans are then close to, not bit-identical with, eager plans.
         consistency: Temporal ensembling weight in [0, 1): in a scene the agent drives in closed
             loop, each new plan keeps this share of the previous one (re-timed to now, see
-            :mod:`agents.metis.consistency`), so consecutive plans agree. 0 (default) plans every
-            round independently; pseudo mode always does.
+            :mod:`agents.metis.consistency`), so consecutive plans agree. 0 plans every round
+            independently; pseudo mode always does.
     """
 
     name = "metis"
@@ -73,7 +75,7 @@ class MetisAgent(BaseAgent):
         self,
         checkpoint: str | os.PathLike | None = None,
         steps: int = 10,
-        num_samples: int = 1,
+        num_samples: int = 6,
         selection: str = "medoid",
         with_video: bool = False,
         cache: bool = True,
@@ -85,7 +87,7 @@ class MetisAgent(BaseAgent):
         device: str = "auto",
         dtype: str = "auto",
         compile: bool = False,
-        consistency: float = 0.0,
+        consistency: float = 0.5,
     ) -> None:
         if not 0.0 <= float(consistency) < 1.0:
             raise ValueError(f"metis: consistency: expected a weight in [0, 1), found {consistency}")

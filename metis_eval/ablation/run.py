@@ -142,8 +142,10 @@ def entries(ablation: Ablation) -> tuple[Entry, ...]:
 
 
 def _entry(ablation: Ablation, row: Row) -> Entry:
-    # A joint-mask model's actions attend the future video, so it can only be sampled with it.
-    options = {"steps": row.steps} | ({"with_video": True} if row.variant.mask == "joint" else {})
+    # The factors are compared on the plain sampler (one sample, no ensembling), as the paper
+    # compares them. A joint-mask model's actions attend the future video, so it needs the video.
+    options = {"steps": row.steps, "num_samples": 1, "consistency": 0.0}
+    options |= {"with_video": True} if row.variant.mask == "joint" else {}
     note = f"{row.variant.name}: {', '.join(row.variant.changes(ablation.default)) or 'the default'}"
     return Entry(row.name, "metis", str(ablation.checkpoint_dir(row.variant)), tuple(sorted(options.items())), note)
 

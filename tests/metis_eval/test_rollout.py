@@ -122,5 +122,6 @@ def test_metis_blends_consecutive_plans_only_in_closed_loop(mini):
     spy.infos.clear()
     pseudo = rollout(spy, mini[0], RolloutOptions(mode="pseudo", step_scores=False))
     assert spy.infos and not any(info["blended"] for _, info in spy.infos)
-    plain = rollout(make_agent("metis", steps=2), mini[0], RolloutOptions(mode="pseudo", step_scores=False))
+    plain = make_agent("metis", steps=2, consistency=0.0)
+    plain = rollout(plain, mini[0], RolloutOptions(mode="pseudo", step_scores=False))
     assert pseudo.epdms == plain.epdms  # pseudo frames are planned independently, as NAVSIM plans them

@@ -212,7 +212,7 @@ def test_resolution_rules_on_this_machine():
 @pytest.mark.parametrize("dtype", ["bfloat16", "float16"])
 def test_low_precision_autocast_on_the_cpu_gives_finite_plans(golden, observations, dtype):
     reference = np.array(golden["plans"]["steps2"]["poses"])
-    agent = make_agent("metis", steps=2, device="cpu", dtype=dtype)
+    agent = make_agent("metis", **golden["plans"]["steps2"]["options"], device="cpu", dtype=dtype)
     assert agent.dtype == getattr(torch, dtype) and agent.policy.dtype == torch.float32  # weights stay float32
     plans = np.array([p.poses for p in agent.act_batch(observations)])
     assert np.isfinite(plans).all()
@@ -255,7 +255,7 @@ def test_compile_option_compiles_the_inference_entry_points(monkeypatch):
 @pytest.mark.skipif(not CUDA, reason="needs a CUDA GPU")
 @pytest.mark.parametrize(("dtype", "tolerance"), [("float32", 1e-3), ("bfloat16", 0.5)])
 def test_cuda_plans_are_close_to_the_cpu_plans(golden, observations, dtype, tolerance):
-    agent = make_agent("metis", steps=2, device="cuda", dtype=dtype)
+    agent = make_agent("metis", **golden["plans"]["steps2"]["options"], device="cuda", dtype=dtype)
     plans = np.array([p.poses for p in agent.act_batch(observations)])
     assert np.abs(plans - np.array(golden["plans"]["steps2"]["poses"])).max() < tolerance
     again = np.array([p.poses for p in agent.act_batch(observations)])
