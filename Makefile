@@ -43,13 +43,14 @@ bench: setup
 	$(BIN)/python benchmarks/bench_runs.py
 
 # Rebuilds the shipped Metis checkpoint (agents/metis/default) from scratch: deterministic
-# navtrain scenes, then codec + MoT training. About an hour on 2 cores; not part of CI.
-CHECKPOINT_SCENES ?= 800
-CHECKPOINT_STEPS ?= 5000
+# navtrain scenes, clips with two recovery starts per logged start, then codec + MoT training.
+# About 1 h 30 min on 2 cores (README, "The shipped checkpoint"); not part of CI.
+CHECKPOINT_SCENES ?= 1000
+CHECKPOINT_STEPS ?= 6500
 checkpoint: setup
 	$(BIN)/metis-eval scenarios generate --suite navtrain --num $(CHECKPOINT_SCENES) --workers 2
 	$(BIN)/metis-eval train --preset tiny --suite navtrain --mask asymmetric --steps $(CHECKPOINT_STEPS) \
-		--seed 0 --workers 2 --threads 2 --out agents/metis/default
+		--recovery-starts 2 --seed 0 --workers 2 --threads 2 --out agents/metis/default
 
 # The paper's ablations on this benchmark (configs/ablation.toml): seven variants trained on one
 # budget, scored on navtest, each paired with the default. About 85 minutes on 2 cores; stop it
