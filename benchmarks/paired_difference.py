@@ -1,12 +1,13 @@
 """The paired difference of two scored runs: mean per-scene EPDMS difference and its 95% interval.
 
-Usage: python benchmarks/paired_difference.py RUN_A RUN_B [--mode closed-loop]
+Usage: python benchmarks/paired_difference.py RUN_A RUN_B [--mode closed-loop] [--common]
 
 Each argument is a run directory written by ``metis-eval score`` or a leaderboard entry's folder.
 A folder that holds several runs (a leaderboard entry scored in both modes) needs ``--mode`` or a
 run named by its config hash (or a prefix of it) after a ``#``: ``runs/x/entry#1dce0a``. Scenes
 are paired by id; a scene missing from either run, or not scored, counts 0 there, as in every
-headline. The interval is the same seeded percentile bootstrap over scenes as the leaderboard's
+headline (``--common`` instead pairs only the scenes both runs hold). The interval is the same
+seeded percentile bootstrap over scenes as the leaderboard's
 (``metis_eval.runs.summary.paired_difference``), applied to the per-scene differences.
 """
 
@@ -41,13 +42,24 @@ def scene_scores(run: str, mode: str | None = None) -> tuple[dict, dict[str, flo
         return config, store.epdms_by_scene(config_hash)
 
 
+def common_scenes(a: dict[str, float], b: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
+    """Both runs' scores restricted to the scenes both of them hold."""
+    shared = set(a) & set(b)
+    return {k: v for k, v in a.items() if k in shared}, {k: v for k, v in b.items() if k in shared}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_a")
     parser.add_argument("run_b")
     parser.add_argument("--mode", choices=("pseudo", "closed-loop"), help="Pick each folder's run in this mode.")
+    parser.add_argument(
+        "--common", action="store_true", help="Pair only the scenes both runs hold (a 200-scene run against a 500)."
+    )
     args = parser.parse_args()
     (config_a, a), (config_b, b) = scene_scores(args.run_a, args.mode), scene_scores(args.run_b, args.mode)
+    if args.common:
+        a, b = common_scenes(a, b)
     scenes = sorted(set(a) | set(b))
     result = {
         "a": {"agent": config_a["agent"], "epdms": float(np.mean([a.get(s, 0.0) for s in scenes]))},

@@ -20,3 +20,8 @@ def test_a_folder_that_is_not_a_run_is_named_and_left_alone(tmp_path):
     with pytest.raises(SystemExit, match=r"no such entry: no results.sqlite \(not a run directory"):
         _script().scene_scores(str(missing))
     assert not missing.exists()  # opening a store there would have created an empty database
+
+
+def test_common_keeps_only_the_scenes_both_runs_hold():
+    a, b = _script().common_scenes({"s1": 0.5, "s2": 1.0, "s3": 0.2}, {"s1": 0.25, "s2": 0.0})
+    assert a == {"s1": 0.5, "s2": 1.0} and b == {"s1": 0.25, "s2": 0.0}
