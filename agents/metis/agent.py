@@ -163,9 +163,9 @@ class MetisAgent(BaseAgent):
 
     def _ensembled(self, observation: Observation, plan: Trajectory) -> Trajectory:
         """The plan blended with the scene's previous one where the memory applies (after padding is cut)."""
-        poses, blended = self.memory.apply(observation.scene_id, observation.time_s, observation.history, plan.poses)
         if self.memory.weight == 0.0:
             return plan
+        poses, blended = self.memory.apply(observation.scene_id, observation.time_s, observation.history, plan.poses)
         return Trajectory(poses, {**plan.info, "consistency": self.memory.weight, "blended": blended})
 
     def _check(self, observation: Observation) -> None:

@@ -36,7 +36,7 @@ def retime_plan(previous: np.ndarray, pose_then: np.ndarray) -> np.ndarray:
         extended from its final step at the same velocity and turn rate (the previous plan ends
         3.5 s from now).
     """
-    here = to_local(to_world(previous, pose_then), np.zeros(3))
+    here = to_world(previous, pose_then)  # pose_then is a pose in today's frame, so this is today's frame
     step = to_local(here[-1], here[-2])  # the last 0.5 s step, in the frame of the pose before it
     last = to_world(step, here[-1])
     return np.concatenate([here[1:], last[None]])
