@@ -67,6 +67,12 @@ def train(
     recovery_starts: Annotated[
         int, typer.Option(min=0, help="Perturbed recovery starts per logged start in the training data.")
     ] = 1,
+    recovery_lateral: Annotated[
+        float | None, typer.Option(min=0.0, help="Largest sideways shift of a recovery start in m (default 1.2).")
+    ] = None,
+    recovery_heading: Annotated[
+        float | None, typer.Option(min=0.0, help="Largest heading change of a recovery start in rad (default 0.12).")
+    ] = None,
 ) -> None:
     """Train a Metis checkpoint (safetensors + JSON) on a scenario suite."""
     import torch
@@ -87,7 +93,10 @@ def train(
     except ValueError as err:
         fail(str(err))
     try:
-        data_args = (suite, root, cache_dir, num_scenes, workers, recovery_starts)
+        # Unset bounds keep DataSpec's defaults, so the data key (and the cache) of older runs holds.
+        bounds = dict(lateral_m=recovery_lateral, heading_rad=recovery_heading)
+        recovery = dict(perturbed=recovery_starts, **{k: v for k, v in bounds.items() if v is not None})
+        data_args = (suite, root, cache_dir, num_scenes, workers, recovery)
         _train_in_job(ctx, data_args, config, options, out, resume, runtime)
     finally:
         distributed.shutdown(runtime.env)
@@ -121,16 +130,17 @@ def _flag_of(err: ValueError) -> str:
 def _train_in_job(ctx, data_args, config, options, out, resume, runtime) -> None:
     """Data (rank 0 first), training, and the final line (rank 0 only).
 
-    ``data_args`` is (suite, root, cache_dir, num_scenes, workers, recovery_starts).
+    ``data_args`` is (suite, root, cache_dir, num_scenes, workers, recovery), the last the
+    recovery starts' ``DataSpec`` fields.
     """
     from agents.metis.train import train as run_training
     from metis_eval.training.data import DataSpec
 
     preset, mask, main = config.preset, config.mask, runtime.env.is_main
     out = out or Path("out") / f"metis-{preset}-{mask}"
-    suite, root, cache_dir, num_scenes, workers, recovery_starts = data_args
+    suite, root, cache_dir, num_scenes, workers, recovery = data_args
     size = dict(image_height=config.image_height, image_width=config.image_width)
-    spec = DataSpec(**size, perturbed=recovery_starts, seed=options.seed)
+    spec = DataSpec(**size, **recovery, seed=options.seed)
     data, key = _job_training_data(runtime.env, suite, root, spec, cache_dir, num_scenes, workers)
     metadata = {
         "suite": suite,

@@ -151,10 +151,13 @@ def test_the_train_command_end_to_end(tmp_path):
     out = tmp_path / "ckpt"
     args = ["train", "--preset", "tiny", "--suite", "mini", "--num-scenes", "2", "--steps", "2", "--codec-steps", "1"]
     args += ["--batch-size", "4", "--save-every", "0", "--out", str(out), "--cache-dir", str(tmp_path / "cache")]
+    args += ["--recovery-lateral", "0.8", "--recovery-heading", "0.2"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "saved" in result.output and "samples from 2 scenes" in result.output
     policy = load_checkpoint(out)
     assert policy.metadata["steps"] == 2 and policy.metadata["suite"] == "mini"
+    spec = policy.metadata["data_spec"]  # the recovery bounds reach the data builder (and its cache key)
+    assert (spec["lateral_m"], spec["heading_rad"], spec["perturbed"]) == ("0.8", "0.2", "1"), spec
     command = policy.metadata["command"]
     assert command.startswith("metis-eval train --preset tiny --suite mini") and "--steps 2" in command, command
