@@ -28,7 +28,7 @@ VARIANTS: dict[str, dict] = {
     "defaults": {},
 }
 """Agent options of each stored set of plans (the other options are the agent's defaults;
-``defaults`` is the shipped setting, 10 steps and best-of-6 by medoid)."""
+``defaults`` is the shipped setting: 5 steps, best-of-12 by medoid)."""
 THREADS = 1
 """torch CPU threads of the golden run: float32 reductions split differently over 1 and 2 threads
 (measured: plans differ by 4.4e-6 m), so the plans are bit-identical only at a fixed thread count;

@@ -28,10 +28,12 @@ class MetisAgent(BaseAgent):
 
     Args:
         checkpoint: Checkpoint directory (default: the shipped tiny checkpoint).
-        steps: Euler denoising steps K (the paper's 10; 2 is its fast setting).
-        num_samples: Plans sampled per observation (best-of-N when above 1). The default, 6 by
-            medoid, and ``consistency=0.5`` are the settings measured best for the shipped
-            checkpoint in closed loop (README, "How it drives"); 1 and 0 give the plain sampler.
+        steps: Euler denoising steps K (the paper's 10; 2 is its fast setting). The default 5
+            with 12 samples costs the model evaluations of 10 steps with 6 samples and measured
+            better in closed loop (README, "How it drives").
+        num_samples: Plans sampled per observation (best-of-N when above 1). The default, 12 by
+            medoid at 5 steps, and ``consistency=0.5`` are the settings measured best for the
+            shipped checkpoint in closed loop; 1 and 0 give the plain sampler.
         selection: Best-of-N rule: ``medoid`` (the consensus sample), or an oracle that reads the
             ground truth (so the agent asks for the privileged sensor, and its name and every plan
             say "oracle"): ``oracle_ade``, the sample closest to the logged expert, or
@@ -74,8 +76,8 @@ class MetisAgent(BaseAgent):
     def __init__(
         self,
         checkpoint: str | os.PathLike | None = None,
-        steps: int = 10,
-        num_samples: int = 6,
+        steps: int = 5,
+        num_samples: int = 12,
         selection: str = "medoid",
         with_video: bool = False,
         cache: bool = True,
