@@ -8,7 +8,8 @@ run named by its config hash (or a prefix of it) after a ``#``: ``runs/x/entry#1
 are paired by id; a scene missing from either run, or not scored, counts 0 there, as in every
 headline (``--common`` instead pairs only the scenes both runs hold). The interval is the same
 seeded percentile bootstrap over scenes as the leaderboard's
-(``metis_eval.runs.summary.paired_difference``), applied to the per-scene differences.
+(``metis_eval.runs.summary.paired_difference``), applied to the per-scene differences; each
+run's own mean comes with its interval too (``bootstrap_ci`` over its per-scene scores).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from metis_eval.runs.store import DB_NAME, ResultStore
-from metis_eval.runs.summary import paired_difference
+from metis_eval.runs.summary import bootstrap_ci, paired_difference
 
 
 def _pick(where: str, configs: dict[str, dict], prefix: str, mode: str | None) -> tuple[str, dict]:
@@ -48,6 +49,12 @@ def common_scenes(a: dict[str, float], b: dict[str, float]) -> tuple[dict[str, f
     return {k: v for k, v in a.items() if k in shared}, {k: v for k, v in b.items() if k in shared}
 
 
+def run_headline(config: dict, scores: list[float]) -> dict:
+    """One run's agent, mean EPDMS over the paired scenes and its own 95% interval (as the leaderboard's)."""
+    low, high = bootstrap_ci(scores)
+    return {"agent": config["agent"], "epdms": float(np.mean(scores)), "ci95": [low, high]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_a")
@@ -62,8 +69,8 @@ def main() -> None:
         a, b = common_scenes(a, b)
     scenes = sorted(set(a) | set(b))
     result = {
-        "a": {"agent": config_a["agent"], "epdms": float(np.mean([a.get(s, 0.0) for s in scenes]))},
-        "b": {"agent": config_b["agent"], "epdms": float(np.mean([b.get(s, 0.0) for s in scenes]))},
+        "a": run_headline(config_a, [a.get(s, 0.0) for s in scenes]),
+        "b": run_headline(config_b, [b.get(s, 0.0) for s in scenes]),
         **paired_difference(a, b),
     }
     print(json.dumps(result, indent=1))
