@@ -28,7 +28,7 @@ test: setup
 DEMO_OUT := out/demo
 demo: setup
 	$(BIN)/metis-eval leaderboard configs/demo.toml --out $(DEMO_OUT)
-	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny_10_steps/recordings/mini-00003-cut_in.closed-loop.mcap \
+	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/mini-00003-cut_in.closed-loop.mcap \
 		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.gif
 	@echo "report: $(DEMO_OUT)/leaderboard.html   animation: $(DEMO_OUT)/mini-00003-cut_in.gif"
 
