@@ -36,3 +36,8 @@ def test_each_run_comes_with_its_own_interval_around_its_mean():
 
 def test_a_constant_run_has_a_zero_width_interval():
     assert _script().run_headline({"agent": "human"}, [0.8] * 5)["ci95"] == pytest.approx([0.8, 0.8])
+
+
+def test_exclude_leaves_out_the_scenes_another_run_holds():
+    kept = _script().without_scenes({"s1": 0.5, "s2": 1.0, "s3": 0.2}, {"s1", "s9"})
+    assert kept == {"s2": 1.0, "s3": 0.2}
