@@ -1,18 +1,12 @@
 """benchmarks/paired_difference.py reads run folders and never creates one."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "paired_difference.py"
+from tests.benchmark_scripts import load_benchmark
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("paired_difference", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("paired_difference")
 
 
 def test_a_folder_that_is_not_a_run_is_named_and_left_alone(tmp_path):

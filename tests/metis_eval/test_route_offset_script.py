@@ -1,19 +1,13 @@
 """benchmarks/route_offset.py: signed offsets from a route on hand-built geometry."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "route_offset.py"
+from tests.benchmark_scripts import load_benchmark
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("route_offset", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("route_offset")
 
 
 def test_offsets_are_positive_to_the_left_of_the_driving_direction():

@@ -1,21 +1,15 @@
 """benchmarks/stage_scores.py: each stage's own sub-scores, a failed scene counting 0."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from metis_eval.runs.store import SceneRow
+from tests.benchmark_scripts import load_benchmark
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "stage_scores.py"
 KEYS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("stage_scores", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("stage_scores")
 
 
 def _row(scene_id, kind, outcome, stage2_lk, stage2_epdms):
