@@ -111,12 +111,12 @@ def test_agents_show_prints_types_defaults_and_help():
     result = cli("agents", "show", "metis")
     assert result.exit_code == 0, result.output
     rows = {line.split()[1]: line for line in result.stdout.splitlines() if line.startswith("│ ")}
-    assert "int" in rows["steps"] and "10" in rows["steps"] and "Euler denoising steps" in rows["steps"]
+    assert "int" in rows["steps"] and "5" in rows["steps"] and "Euler denoising steps" in rows["steps"]
     assert "bool" in rows["with_video"] and "false" in rows["with_video"]
     assert "path | none" in rows["checkpoint"]
     data = json.loads(cli("agents", "show", "metis", "--format", "json").stdout)
     steps = next(o for o in data["options"] if o["name"] == "steps")
-    assert steps["type"] == "int" and steps["default"] == 10 and steps["help"].startswith("Euler denoising steps")
+    assert steps["type"] == "int" and steps["default"] == 5 and steps["help"].startswith("Euler denoising steps")
 
 
 def test_agents_list_shows_every_agent_and_its_options(reporting_agent):
