@@ -17,30 +17,20 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 
-from metis_eval.runs.store import DB_NAME, ResultStore
+from metis_eval.runs.store import ResultStore, select_run
 from metis_eval.runs.summary import bootstrap_ci, paired_difference
-
-
-def _pick(where: str, configs: dict[str, dict], prefix: str, mode: str | None) -> tuple[str, dict]:
-    """The one run of a store that the hash prefix and mode select, or a clear exit naming the candidates."""
-    chosen = {h: c for h, c in configs.items() if h.startswith(prefix) and (mode is None or c["mode"] == mode)}
-    if len(chosen) != 1:
-        runs = ", ".join(f"{h[:12]} ({c['mode']}, {c.get('num_scenes') or 'all'} scenes)" for h, c in configs.items())
-        raise SystemExit(f"{where}: expected one run to match, found {len(chosen)} among: {runs}; add --mode or #HASH")
-    return next(iter(chosen.items()))
 
 
 def scene_scores(run: str, mode: str | None = None) -> tuple[dict, dict[str, float]]:
     """(the run's config, scene id -> EPDMS) of the run ``run`` names (``DIR`` or ``DIR#HASH``)."""
-    directory, _, prefix = run.partition("#")
-    if not (Path(directory) / DB_NAME).is_file():  # opening a store would create an empty one there
-        raise SystemExit(f"{directory}: no {DB_NAME} (not a run directory or leaderboard entry folder)")
-    with ResultStore(Path(directory)) as store:
-        config_hash, config = _pick(run, store.configs(), prefix, mode)
+    try:
+        directory, config_hash, config = select_run(run, mode)
+    except (FileNotFoundError, LookupError) as err:
+        raise SystemExit(str(err)) from None
+    with ResultStore(directory) as store:
         return config, store.epdms_by_scene(config_hash)
 
 

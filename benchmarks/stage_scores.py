@@ -6,18 +6,17 @@ stage's EPDMS and of each of its sub-scores (values x 100), then the last stage'
 scene type. A scene that did not score counts 0 in every column, as in every headline.
 
 Usage:
-    python benchmarks/stage_scores.py runs/navtest-cl-metis [--mode closed-loop]
+    python benchmarks/stage_scores.py RUN [--mode closed-loop]   (RUN: a run folder, or DIR#HASH)
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
-from pathlib import Path
 
 import numpy as np
 
-from metis_eval.runs.store import DB_NAME, ResultStore, SceneRow
+from metis_eval.runs.store import ResultStore, SceneRow, select_run
 
 COLUMNS = ("epdms", "nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
 
@@ -44,15 +43,14 @@ def by_type(rows: list[SceneRow], stage: int) -> dict[str, float]:
     return {kind: float(np.mean(groups[kind])) for kind in sorted(groups)}
 
 
-def load_rows(directory: str, mode: str | None) -> list[SceneRow]:
-    """The rows of the one run in ``directory`` (the one in ``mode`` when it holds several)."""
-    if not (Path(directory) / DB_NAME).is_file():  # opening a store would create an empty one there
-        raise SystemExit(f"{directory}: no {DB_NAME} (not a run directory or leaderboard entry folder)")
-    with ResultStore(Path(directory)) as store:
-        chosen = [h for h, c in store.configs().items() if mode is None or c["mode"] == mode]
-        if len(chosen) != 1:
-            raise SystemExit(f"{directory}: expected one run, found {len(chosen)}; pass --mode")
-        return store.rows(chosen[0])
+def load_rows(run: str, mode: str | None) -> list[SceneRow]:
+    """The rows of the run ``run`` names (``DIR`` or ``DIR#HASH``; ``mode`` when it holds several)."""
+    try:
+        directory, config_hash, _ = select_run(run, mode)
+    except (FileNotFoundError, LookupError) as err:
+        raise SystemExit(str(err)) from None
+    with ResultStore(directory) as store:
+        return store.rows(config_hash)
 
 
 def main() -> None:

@@ -207,6 +207,31 @@ class ResultStore:
         return out
 
 
+def select_run(run: str, mode: str | None = None) -> tuple[Path, str, dict[str, Any]]:
+    """The folder, config hash and config of the one run that ``run`` names; never creates a store.
+
+    Args:
+        run: A run directory or leaderboard entry folder, or ``DIR#HASH`` with a prefix of the
+            run's config hash.
+        mode: Narrows a folder that holds runs in both modes (``pseudo``, ``closed-loop``).
+
+    Raises:
+        FileNotFoundError: The folder holds no results database (opening one would create it).
+        LookupError: Not exactly one run matches; the message lists the folder's runs.
+    """
+    directory, _, prefix = run.partition("#")
+    if not (Path(directory) / DB_NAME).is_file():
+        raise FileNotFoundError(f"{directory}: no {DB_NAME} (not a run directory or leaderboard entry folder)")
+    with ResultStore(directory) as store:
+        configs = store.configs()
+    chosen = {h: c for h, c in configs.items() if h.startswith(prefix) and (mode is None or c["mode"] == mode)}
+    if len(chosen) != 1:
+        runs = ", ".join(f"{h[:12]} ({c['mode']}, {c.get('num_scenes') or 'all'} scenes)" for h, c in configs.items())
+        raise LookupError(f"{run}: expected one run to match, found {len(chosen)} among: {runs}; add --mode or #HASH")
+    config_hash, config = next(iter(chosen.items()))
+    return Path(directory), config_hash, config
+
+
 def scenes_to_rerun(rows: list[SceneRow], file_hashes: dict[str, str], retry_failed: bool = False) -> set[str]:
     """Which stored scenes a resumed run runs again.
 
