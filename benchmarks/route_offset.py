@@ -19,29 +19,26 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import shapely
+
+from metis_eval.recording.reader import read_recording
+from scenarios.paths import PATH_SPACING, ReferencePath, arc_length, resample
 
 OFF_LINE_M = 0.5  # LK's threshold: further than this from the centreline counts as off it
 
 
 def signed_offsets(centerline: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N,) signed distance in m of (N, 2) points from a (M, 2) polyline (positive: left of it)."""
-    line = shapely.LineString(centerline)
-    s = np.array([line.project(shapely.Point(p)) for p in points])
-    here = np.array([(q.x, q.y) for q in (line.interpolate(x) for x in s)])
-    ahead = np.array([(q.x, q.y) for q in (line.interpolate(x + 0.5) for x in s)])
-    # shapely counts a negative distance from the far end, so the step back stops at the start
-    behind = np.array([(q.x, q.y) for q in (line.interpolate(max(x - 0.5, 0.0)) for x in s)])
-    tangent = ahead - behind  # central difference: defined at either end of the line too
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    rel = points - here
-    return tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]
+    """(N,) signed distance in m of (N, 2) points from a (M, 2) polyline (positive: left of it).
+
+    The route is resampled every ``PATH_SPACING`` m and projected as every ``ReferencePath`` is
+    (the nearest sample and its tangent), so a sparse polyline measures like a dense one.
+    """
+    dense = resample(np.asarray(centerline, dtype=np.float64), PATH_SPACING)
+    path = ReferencePath(dense, arc_length(dense), [""] * len(dense))
+    return np.array([path.project(p)[1] for p in points])
 
 
 def scene_row(path: Path) -> tuple[str, float, float, float] | None:
     """(scene type, stage-1 end offset, stage-2 end offset, mean stage-1 speed excess) of a recording."""
-    from metis_eval.recording.reader import read_recording
-
     recording = read_recording(path)
     if recording.mode != "closed-loop" or not recording.steps:
         return None
