@@ -16,18 +16,27 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
+import logging
 from collections.abc import Callable
 
 import numpy as np
 import shapely
-from highway_env.road.lane import AbstractLane, CircularLane, PolyLaneFixedWidth, SineLane, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
+from scenarios import polyline_lane
+from scenarios.polyline_lane import PolylineLane, pad_tables
 from scenarios.roadmap import Lane, LaneShape, RoadMap, StopLine
 from scenarios.types import LightState
+
+# On an imported map a driver's closest lane can switch to a lane overlapping its own (two lanes
+# that merge); its route then no longer starts at the current lane, and highway-env warns every
+# step while it takes the nearest next lane (as our array drivers do). The warning is noise.
+logging.getLogger("highway_env.road.road").setLevel(logging.ERROR)
 
 LaneIndex = tuple[str, str, int]
 RoadUser = tuple[object, str, float, float, float]
@@ -89,7 +98,7 @@ def make_lane(shape: LaneShape, width: float, speed_limit: float, centerline: np
         return CircularLane(p[0:2], p[2], p[3], p[4], clockwise=bool(p[5]), width=width, speed_limit=speed_limit)
     if centerline is None:
         raise ValueError("a polyline lane needs its centreline")
-    return PolyLaneFixedWidth([tuple(pt) for pt in centerline], width=width, speed_limit=speed_limit)
+    return PolylineLane(centerline, width=width, speed_limit=speed_limit)
 
 
 def sample_lane(
@@ -159,6 +168,8 @@ def local_coordinates_many(lane: AbstractLane, points: np.ndarray) -> tuple[np.n
         phi = lane.start_phase + ((phi - lane.start_phase + np.pi) % (2 * np.pi) - np.pi)
         r = np.linalg.norm(delta, axis=1)
         return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (lane.radius - r)
+    if type(lane) is PolylineLane:
+        return lane.local_coordinates_many(points)
     coords = np.array([lane.local_coordinates(p) for p in points], dtype=np.float64).reshape(-1, 2)
     return coords[:, 0], coords[:, 1]
 
@@ -203,7 +214,8 @@ class FastNetwork(RoadNetwork):
 def _group_by_kind(lanes: list[AbstractLane]) -> dict[str, list[int]]:
     groups: dict[str, list[int]] = collections.defaultdict(list)
     for i, lane in enumerate(lanes):
-        groups[type(lane).__name__ if type(lane) in (StraightLane, SineLane, CircularLane) else f"other{i}"].append(i)
+        known = (StraightLane, SineLane, CircularLane, PolylineLane)
+        groups[type(lane).__name__ if type(lane) in known else f"other{i}"].append(i)
     return groups
 
 
@@ -237,9 +249,19 @@ def _coords_and_headings(kind: str, lanes: list[AbstractLane], point: np.ndarray
         lats = direction * (radius - r)
         heads = (direction * longs / radius + start) + np.pi / 2 * direction
         return longs, lats, heads
+    if kind == "PolylineLane":
+        tables = _padded_tables(tuple(lanes))
+        longs, lats = polyline_lane.project(tables, point[None])
+        return longs, lats, polyline_lane.heading_at(tables, longs)
     lane = lanes[0]
     s, r = lane.local_coordinates(point)
     return np.array([s]), np.array([r]), np.array([lane.heading_at(s)])
+
+
+@functools.lru_cache(maxsize=64)
+def _padded_tables(lanes: tuple[PolylineLane, ...]):
+    """One padded table of a network's polyline lanes (cached: the closest-lane search asks every step)."""
+    return pad_tables([lane.tables for lane in lanes])
 
 
 class FastRoad(Road):

@@ -1,7 +1,8 @@
 """A road network's lanes as arrays: highway-env's lane geometry, vectorised over lanes and points.
 
 Straight, sine and circular lanes (the shapes our maps store) are evaluated with highway-env's
-own formulas (``StraightLane``, ``SineLane``, ``CircularLane``), so vectorised answers equal the
+own formulas (``StraightLane``, ``SineLane``, ``CircularLane``), and polyline lanes (imported road
+networks) with the formulas of :mod:`scenarios.polyline_lane`, so vectorised answers equal the
 per-lane ones to rounding. Lanes are numbered in the network graph's order, the order
 highway-env's (and our ``FastNetwork``'s) closest-lane search takes them in.
 """
@@ -14,7 +15,10 @@ import functools
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 
-STRAIGHT, SINE, CIRCULAR = 0, 1, 2
+from scenarios import polyline_lane
+from scenarios.polyline_lane import PolylineLane, PolylineTables
+
+STRAIGHT, SINE, CIRCULAR, POLYLINE = 0, 1, 2, 3
 VEHICLE_LENGTH = AbstractLane.VEHICLE_LENGTH  # highway-env's lane margin, 5 m
 
 
@@ -29,7 +33,7 @@ class LaneArrays:
 
     Attributes:
         index: (from, to, id) of each lane.
-        kind: (L,) STRAIGHT, SINE or CIRCULAR.
+        kind: (L,) STRAIGHT, SINE, CIRCULAR or POLYLINE.
         start, direction, lateral: (L, 2) straight and sine lanes' frame.
         heading: (L,) straight and sine lanes' heading.
         amplitude, pulsation, phase: (L,) sine lanes' wave.
@@ -39,6 +43,7 @@ class LaneArrays:
             (the lane, its next lanes, its previous lanes), -1 padded; offset: (L, S) their
             arc-length offset.
         dead_end: (L,) whether no lane leaves the lane's end node.
+        poly: Polyline lanes' segment tables, (L, P, ...) padded (a 2-vertex dummy on other lanes).
     """
 
     index: tuple[tuple[str, str, int], ...]
@@ -60,6 +65,7 @@ class LaneArrays:
     search: np.ndarray
     offset: np.ndarray
     dead_end: np.ndarray
+    poly: PolylineTables
 
     @property
     def row_of(self) -> dict[tuple[str, str, int], int]:
@@ -82,13 +88,17 @@ class LaneArrays:
         """The lane shapes present in the table."""
         return frozenset(int(k) for k in np.unique(self.kind))
 
-    def _gather(self, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
-        """(frame, wave or None, circle or None, kind) of ``lanes``; None where no lane has that shape."""
+    def _gather(self, lanes: np.ndarray) -> tuple:
+        """(frame, wave, circle, kind, poly) of ``lanes``; wave, circle, poly None where no lane has that shape."""
         frame, wave, circle = self._tables
         kind = self.kind[lanes]
         has_sine = SINE in self._kinds and (kind == SINE).any()
         has_circle = CIRCULAR in self._kinds and (kind == CIRCULAR).any()
-        return frame[lanes], wave[lanes] if has_sine else None, circle[lanes] if has_circle else None, kind
+        poly = None
+        if POLYLINE in self._kinds and (kind == POLYLINE).any():
+            p = self.poly
+            poly = PolylineTables(*(getattr(p, f.name)[lanes] for f in dataclasses.fields(PolylineTables)))
+        return frame[lanes], wave[lanes] if has_sine else None, circle[lanes] if has_circle else None, kind, poly
 
     def local(self, lanes: np.ndarray, points: np.ndarray, per_lane: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(longitudinal, lateral) of ``points`` (..., 2) on ``lanes`` (...) (``local_coordinates``).
@@ -104,7 +114,7 @@ class LaneArrays:
         return self._local(self._gather(lanes), points, per_lane)
 
     def _local(self, g, points: np.ndarray, per_lane: bool) -> tuple[np.ndarray, np.ndarray]:
-        frame, wave, circle, kind = g
+        frame, wave, circle, kind, poly = g
         dot = np.vecdot if per_lane else _plain_dot
         delta = points - frame[..., 0:2]
         longitudinal = dot(delta, frame[..., 2:4])
@@ -121,6 +131,10 @@ class LaneArrays:
             radius, sign, circular = circle[..., 2], circle[..., 4], kind == CIRCULAR
             longitudinal = np.where(circular, sign * (phi - start) * radius, longitudinal)
             lateral = np.where(circular, sign * (radius - r), lateral)
+        if poly is not None:
+            s_poly, r_poly = polyline_lane.project(poly, points)
+            longitudinal = np.where(kind == POLYLINE, s_poly, longitudinal)
+            lateral = np.where(kind == POLYLINE, r_poly, lateral)
         return longitudinal, lateral
 
     def heading_at(self, lanes: np.ndarray, longitudinal: np.ndarray) -> np.ndarray:
@@ -128,7 +142,7 @@ class LaneArrays:
         return self._heading_at(self._gather(lanes), longitudinal)
 
     def _heading_at(self, g, longitudinal: np.ndarray) -> np.ndarray:
-        frame, wave, circle, kind = g
+        frame, wave, circle, kind, poly = g
         out = frame[..., 6]
         if wave is not None:
             slope = np.arctan(wave[..., 0] * wave[..., 1] * np.cos(wave[..., 1] * longitudinal + wave[..., 2]))
@@ -137,6 +151,9 @@ class LaneArrays:
             circular = kind == CIRCULAR
             sign, radius = circle[..., 4], np.where(circular, circle[..., 2], 1.0)
             out = np.where(circular, sign * longitudinal / radius + circle[..., 3] + np.pi / 2 * sign, out)
+        if poly is not None:
+            s = np.broadcast_to(longitudinal, np.broadcast_shapes(np.shape(longitudinal), kind.shape))
+            out = np.where(kind == POLYLINE, polyline_lane.heading_at(poly, s), out)
         return out
 
     def closest(self, points: np.ndarray, headings: np.ndarray | None, candidates: np.ndarray) -> np.ndarray:
@@ -169,10 +186,29 @@ class LaneArrays:
         fields = {
             f.name: np.concatenate([getattr(p, f.name) for p in parts])
             for f in dataclasses.fields(cls)
-            if f.name not in ("index", "search", "offset")
+            if f.name not in ("index", "search", "offset", "poly")
         }
         index = tuple(i for p in parts for i in p.index)
-        return cls(index=index, search=np.concatenate(search), offset=np.concatenate(offset), **fields)
+        poly = _concat_poly([p.poly for p in parts])
+        return cls(index=index, search=np.concatenate(search), offset=np.concatenate(offset), poly=poly, **fields)
+
+
+def _concat_poly(parts: list[PolylineTables]) -> PolylineTables:
+    """Several padded polyline tables in one, padded to the widest."""
+    width = max(p.vertices.shape[1] for p in parts)
+    rows = [
+        PolylineTables(*(getattr(p, f.name)[i] for f in dataclasses.fields(PolylineTables)))
+        for p in parts
+        for i in range(p.vertices.shape[0])
+    ]
+    return polyline_lane.pad_tables(rows, width)
+
+
+_DUMMY = polyline_lane.polyline_tables(np.array([[0.0, 0.0], [1.0, 0.0]]))
+
+
+def _poly_tables(lanes: list[AbstractLane]) -> PolylineTables:
+    return polyline_lane.pad_tables([lane.tables if type(lane) is PolylineLane else _DUMMY for lane in lanes])
 
 
 def _plain_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -187,7 +223,9 @@ def _kind(lane: AbstractLane) -> int:
         return STRAIGHT
     if type(lane) is CircularLane:
         return CIRCULAR
-    raise ValueError(f"lane arrays take straight, sine and circular lanes; found a {type(lane).__name__}")
+    if type(lane) is PolylineLane:
+        return POLYLINE
+    raise ValueError(f"lane arrays take straight, sine, circular and polyline lanes; found a {type(lane).__name__}")
 
 
 def lane_arrays(network) -> LaneArrays:
@@ -225,6 +263,7 @@ def lane_arrays(network) -> LaneArrays:
         search=search,
         offset=offset,
         dead_end=np.array([not network.graph.get(to) for _, to, _ in index], dtype=bool),
+        poly=_poly_tables(lanes),
         **fields,
     )
 
