@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from scenarios.logs import EgoLog, Tracks, TrafficLights
-from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadMap, StopLine
+from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadLine, RoadMap, StopLine, Walkway
 from scenarios.scenario import Route, Stage2Variant
 from scenarios.types import AreaLayer
 from scenarios.validation import ValidationError, describe
@@ -115,7 +115,42 @@ def roadmap_to_dict(roadmap: RoadMap) -> dict[str, Any]:
             for s in roadmap.stop_lines
         ],
         "crosswalks": [{"id": c.id, "polygon": _floats(c.polygon)} for c in roadmap.crosswalks],
-    }
+    } | _imported_layers(roadmap)
+
+
+def _imported_layers(roadmap: RoadMap) -> dict[str, Any]:
+    """Walkways and road lines, written only when present (synthetic maps keep their bytes)."""
+    out: dict[str, Any] = {}
+    if roadmap.walkways:
+        out["walkways"] = [{"id": w.id, "polygon": _floats(w.polygon)} for w in roadmap.walkways]
+    if roadmap.road_lines:
+        out["road_lines"] = [{"id": r.id, "kind": r.kind, "points": _floats(r.points)} for r in roadmap.road_lines]
+    return out
+
+
+def _walkways_from(data: Mapping[str, Any], field: str) -> tuple[Walkway, ...]:
+    return tuple(
+        Walkway(
+            id=require(d, "id", f"{field}.walkways[{i}].id"),
+            polygon=as_array(
+                require(d, "polygon", f"{field}.walkways[{i}].polygon"), np.float64, f"{field}.walkways[{i}].polygon"
+            ),
+        )
+        for i, d in enumerate(data.get("walkways", ()))
+    )
+
+
+def _road_lines_from(data: Mapping[str, Any], field: str) -> tuple[RoadLine, ...]:
+    return tuple(
+        RoadLine(
+            id=require(d, "id", f"{field}.road_lines[{i}].id"),
+            kind=require(d, "kind", f"{field}.road_lines[{i}].kind"),
+            points=as_array(
+                require(d, "points", f"{field}.road_lines[{i}].points"), np.float64, f"{field}.road_lines[{i}].points"
+            ),
+        )
+        for i, d in enumerate(data.get("road_lines", ()))
+    )
 
 
 def roadmap_from_dict(data: Mapping[str, Any], field: str = "map") -> RoadMap:
@@ -159,7 +194,14 @@ def roadmap_from_dict(data: Mapping[str, Any], field: str = "map") -> RoadMap:
         )
         for i, d in enumerate(require(data, "crosswalks", f"{field}.crosswalks"))
     )
-    return RoadMap(lanes=lanes, areas=tuple(areas), stop_lines=stop_lines, crosswalks=crosswalks)
+    return RoadMap(
+        lanes=lanes,
+        areas=tuple(areas),
+        stop_lines=stop_lines,
+        crosswalks=crosswalks,
+        walkways=_walkways_from(data, field),
+        road_lines=_road_lines_from(data, field),
+    )
 
 
 # ---- route, variants, agents --------------------------------------------------------------

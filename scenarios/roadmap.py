@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import typing
 import weakref
 from collections.abc import Callable, Mapping
 from typing import TypeVar
@@ -201,6 +202,62 @@ class Crosswalk:
         check_array(f"Crosswalk[{self.id}].polygon", self.polygon, np.float64, (4, 2))
 
 
+ROAD_LINE_KINDS = (
+    "dashed_white",
+    "solid_white",
+    "dashed_yellow",
+    "solid_yellow",
+    "double_solid_yellow",
+    "dash_solid_yellow",
+    "other",
+)
+"""Painted line kinds of imported maps (py123d's ``RoadLineType`` names, lower case)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Walkway:
+    """A sidewalk (imported maps only).
+
+    Attributes:
+        id: Unique id.
+        polygon: (num_points, 2) float64 exterior ring in m, not closed.
+    """
+
+    id: str
+    polygon: np.ndarray
+
+    def validate(self) -> None:
+        """Raise :class:`ValidationError` on a bad field."""
+        check_type(f"Walkway[{self.id}].id", self.id, str)
+        check_array(f"Walkway[{self.id}].polygon", self.polygon, np.float64, (None, 2))
+        if self.polygon.shape[0] < 3:
+            raise ValidationError(f"Walkway[{self.id}].polygon", "at least 3 points", f"{self.polygon.shape[0]}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RoadLine:
+    """A painted road line (imported maps only; synthetic maps mark their lane boundaries).
+
+    Attributes:
+        id: Unique id.
+        kind: One of ``ROAD_LINE_KINDS``.
+        points: (num_points, 2) float64 polyline in m.
+    """
+
+    id: str
+    kind: str
+    points: np.ndarray
+
+    def validate(self) -> None:
+        """Raise :class:`ValidationError` on a bad field."""
+        check_type(f"RoadLine[{self.id}].id", self.id, str)
+        if self.kind not in ROAD_LINE_KINDS:
+            raise ValidationError(f"RoadLine[{self.id}].kind", f"one of {list(ROAD_LINE_KINDS)}", describe(self.kind))
+        check_array(f"RoadLine[{self.id}].points", self.points, np.float64, (None, 2))
+        if self.points.shape[0] < 2:
+            raise ValidationError(f"RoadLine[{self.id}].points", "at least 2 points", f"{self.points.shape[0]}")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class RoadMap:
     """Everything static about a scene's road.
@@ -210,16 +267,31 @@ class RoadMap:
         areas: Drivable-area polygons tagged by layer.
         stop_lines: Stop lines tied to traffic-light groups.
         crosswalks: Pedestrian crossings.
+        walkways: Sidewalks (imported maps; empty on synthetic ones).
+        road_lines: Painted lines by kind (imported maps; empty on synthetic ones).
     """
 
     lanes: tuple[Lane, ...]
     areas: tuple[MapArea, ...]
     stop_lines: tuple[StopLine, ...] = ()
     crosswalks: tuple[Crosswalk, ...] = ()
+    walkways: tuple[Walkway, ...] = ()
+    road_lines: tuple[RoadLine, ...] = ()
+
+    HASHED_WHEN_PRESENT: typing.ClassVar[tuple[str, ...]] = ("walkways", "road_lines")
+    """Fields added with imported maps: empty, they stay out of content hashes (and files), so
+    every synthetic scene keeps the hash NAVSIM's fixtures are keyed by."""
 
     def validate(self) -> None:
         """Check every element and the references between them."""
-        for name, kind in (("lanes", Lane), ("areas", MapArea), ("stop_lines", StopLine), ("crosswalks", Crosswalk)):
+        for name, kind in (
+            ("lanes", Lane),
+            ("areas", MapArea),
+            ("stop_lines", StopLine),
+            ("crosswalks", Crosswalk),
+            ("walkways", Walkway),
+            ("road_lines", RoadLine),
+        ):
             items = getattr(self, name)
             check_type(f"RoadMap.{name}", items, tuple)
             for item in items:

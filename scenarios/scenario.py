@@ -281,7 +281,10 @@ def _hash_into(digest: hashlib._Hash, value: object) -> None:
     """Feed a canonical, type-tagged encoding of ``value`` into ``digest``."""
     if dataclasses.is_dataclass(value):
         digest.update(b"D" + type(value).__name__.encode())
+        optional = getattr(value, "HASHED_WHEN_PRESENT", ())
         for field in dataclasses.fields(value):
+            if field.name in optional and not getattr(value, field.name):
+                continue  # a field added later leaves the hashes of scenes without it unchanged
             digest.update(b"F" + field.name.encode())
             _hash_into(digest, getattr(value, field.name))
     elif isinstance(value, np.ndarray):

@@ -8,7 +8,7 @@ import numpy as np
 
 from scenarios.geometry import wrap_angle
 from scenarios.logs import EgoLog, Tracks
-from scenarios.roadmap import Crosswalk, LaneShape, MapArea, RoadMap, StopLine
+from scenarios.roadmap import Crosswalk, LaneShape, MapArea, RoadLine, RoadMap, StopLine, Walkway
 from scenarios.scenario import Route, Scenario, Stage2Variant
 
 
@@ -64,6 +64,8 @@ def transform_map(roadmap: RoadMap, t: Rigid) -> RoadMap:
         areas=tuple(MapArea(a.id, a.layer, t.points(a.polygon)) for a in roadmap.areas),
         stop_lines=tuple(StopLine(s.id, s.light_group, s.lane_id, t.points(s.points), s.s) for s in roadmap.stop_lines),
         crosswalks=tuple(Crosswalk(c.id, t.points(c.polygon)) for c in roadmap.crosswalks),
+        walkways=tuple(Walkway(w.id, t.points(w.polygon)) for w in roadmap.walkways),
+        road_lines=tuple(RoadLine(r.id, r.kind, t.points(r.points)) for r in roadmap.road_lines),
     )
 
 

@@ -63,11 +63,16 @@ class SceneKind(enum.StrEnum):
 
 
 class AreaLayer(enum.StrEnum):
-    """Drivable-area layers; NAVSIM's DAC uses the union of all three."""
+    """Drivable-area layers; NAVSIM's DAC uses the union of all of them.
+
+    ``GENERIC`` is paved road that is neither a lane nor a junction nor a car park (OpenDRIVE's
+    border and bidirectional lanes, py123d's ``GenericDrivable``); only imported maps have it.
+    """
 
     ROADBLOCK = "roadblock"
     INTERSECTION = "intersection"
     CARPARK = "carpark"
+    GENERIC = "generic_drivable"
 
 
 class ScenarioType(enum.StrEnum):
