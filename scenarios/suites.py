@@ -43,6 +43,8 @@ class SuiteSpec:
             ``run_pdm_score.py``). Pseudo mode only; closed loop always drives two stages.
         traffic: The default traffic: ``log`` (NAVSIM's one-stage default, non-reactive) or
             ``navsim-idm`` (NAVSIM's reactive IDM, which its two-stage script uses in both stages).
+        towns: CARLA towns the scenes are made on (empty: the synthetic highway-env families).
+            Scene ``i`` takes the ``i // len(types)``-th town, in turn, of those that have its type.
     """
 
     name: str
@@ -52,6 +54,18 @@ class SuiteSpec:
     description: str
     protocol: str = "two-stage"
     traffic: str = "log"
+    towns: tuple[str, ...] = ()
+
+    def scene_town(self, index: int) -> str | None:
+        """The town of scene ``index`` (None for synthetic suites)."""
+        if not self.towns:
+            return None
+        from scenarios.maps.features import towns_with
+
+        able = towns_with(self.scene_type(index), self.towns)
+        if not able:
+            raise ValueError(f"suite {self.name}: no town of {self.towns} has {self.scene_type(index).value} scenes")
+        return able[(index // len(self.types)) % len(able)]
 
     def scene_type(self, index: int) -> ScenarioType:
         """Type of scene ``index``."""
@@ -67,6 +81,17 @@ class SuiteSpec:
 
 
 ALL_TYPES = tuple(ScenarioType)
+TOWN_TYPES = (
+    _T.FOLLOWING,
+    _T.LANE_CHANGE,
+    _T.CUT_IN,
+    _T.RIGHT_TURN,
+    _T.UNPROTECTED_LEFT_TURN,
+    _T.CROSSING,
+    _T.ROUNDABOUT,
+)
+TRAIN_TOWNS = ("Town01", "Town02", "Town03", "Town04", "Town07")
+TEST_TOWNS = ("Town05", "Town10HD")  # never in town-train, as the CARLA leaderboard holds towns out
 HARD_TYPES = (_T.CUT_IN, _T.HARD_BRAKE_AHEAD, _T.STOPPED_OBSTACLE, _T.UNPROTECTED_LEFT_TURN, _T.MERGE, _T.CROSSING)
 
 SUITES: dict[str, SuiteSpec] = {
@@ -96,6 +121,32 @@ SUITES: dict[str, SuiteSpec] = {
             "safety-critical types with their stage-2 variants",
             protocol="two-stage",
             traffic="navsim-idm",
+        ),
+        SuiteSpec(
+            "town-mini",
+            24,
+            5,
+            TOWN_TYPES + (_T.RIGHT_TURN,),
+            "24 scenes on Town01, Town03 and Town10HD (CARLA's OpenDRIVE maps); ships with the repository",
+            towns=("Town01", "Town03", "Town10HD"),
+        ),
+        SuiteSpec(
+            "town-train",
+            1000,
+            6,
+            TOWN_TYPES,
+            f"town training scenes on {', '.join(TRAIN_TOWNS)}",
+            protocol="one-stage",
+            towns=TRAIN_TOWNS,
+        ),
+        SuiteSpec(
+            "town-test",
+            200,
+            7,
+            tuple(t for t in TOWN_TYPES if t is not _T.ROUNDABOUT),
+            f"town test scenes on {', '.join(TEST_TOWNS)}, towns town-train never sees (no roundabout there)",
+            protocol="one-stage",
+            towns=TEST_TOWNS,
         ),
     )
 }
@@ -170,7 +221,7 @@ def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
     for attempt in range(MAX_ATTEMPTS):
         seed = spec.scene_seed(index, attempt)
         try:
-            made = generate_scene(spec.scene_type(index), seed, spec.scene_id(index))
+            made = generate_scene(spec.scene_type(index), seed, spec.scene_id(index), town=spec.scene_town(index))
         except SceneRejected as err:
             rejected.append((seed, tuple(err.problems)))
             continue

@@ -30,7 +30,7 @@ def _cells(*values: object) -> list[Text]:
 
 @app.command()
 def generate(
-    suite: Annotated[str, typer.Option(help="Suite name: mini, navtrain, navtest or navhard.")],
+    suite: Annotated[str, typer.Option(help="Suite: mini, navtest, navhard, town-mini, town-test, ...")],
     num: Annotated[int | None, typer.Option(help="Number of scenes (default: the suite's).")] = None,
     seed: Annotated[int | None, typer.Option(help="Base seed (default: the suite's).")] = None,
     out: Annotated[

@@ -46,14 +46,15 @@ class GeneratedScene:
     tag: str
 
 
-def generate_scene(scene_type: ScenarioType, seed: int, scene_id: str) -> GeneratedScene:
-    """Generate, assemble and self-check one scene.
+def generate_scene(scene_type: ScenarioType, seed: int, scene_id: str, town: str | None = None) -> GeneratedScene:
+    """Generate, assemble and self-check one scene (on a CARLA town's map when ``town`` is given).
 
     Raises:
-        SceneRejected: If any self-check fails (the caller retries with the next seed).
+        SceneRejected: If any self-check fails, or a town has no route for the type with this
+            seed (the caller retries with the next seed).
     """
     rng = np.random.default_rng(seed)
-    recipe = RECIPES[scene_type](rng)
+    recipe = _recipe(scene_type, rng, town)
     log = World(recipe.spec, rng).run()
     scenario = assemble(recipe, log, scene_type, seed, scene_id, rng)
     problems = self_check(scenario)
@@ -63,6 +64,17 @@ def generate_scene(scene_type: ScenarioType, seed: int, scene_id: str) -> Genera
     if problems:
         raise SceneRejected(problems, scenario)
     return GeneratedScene(scenario, recipe.tag)
+
+
+def _recipe(scene_type: ScenarioType, rng: np.random.Generator, town: str | None) -> Recipe:
+    if town is None:
+        return RECIPES[scene_type](rng)
+    from scenarios.generation.towns import NoTownScene, town_recipe
+
+    try:
+        return town_recipe(scene_type, town, rng)
+    except NoTownScene as err:
+        raise SceneRejected([str(err)]) from None
 
 
 def assemble(

@@ -62,3 +62,32 @@ def two_group_plan(green: tuple[float, float], yellow: float = 4.0, all_red: flo
 def anchored(plan: SignalPlan, phase: int, elapsed: float) -> SignalPlan:
     """The plan shifted so that at t = 0 phase ``phase`` has run for ``elapsed`` seconds."""
     return dataclasses.replace(plan, offset=plan.phase_start(phase) + elapsed)
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiPlan:
+    """Several junctions' plans side by side (an imported map has many signalised junctions).
+
+    Attributes:
+        plans: One plan per junction; their group ids are disjoint.
+    """
+
+    plans: tuple[SignalPlan, ...]
+
+    @property
+    def groups(self) -> tuple[int, ...]:
+        """Every group id, plan after plan."""
+        return tuple(g for plan in self.plans for g in plan.groups)
+
+    def states_at(self, t: float) -> tuple[LightState, ...]:
+        """State of every group at scene time ``t``."""
+        return tuple(s for plan in self.plans for s in plan.states_at(t))
+
+    def state(self, group: int, t: float) -> LightState:
+        """State of one group at scene time ``t``."""
+        return next(plan.state(group, t) for plan in self.plans if group in plan.groups)
+
+
+def renamed(plan: SignalPlan, groups: tuple[int, ...]) -> SignalPlan:
+    """``plan`` controlling ``groups`` instead of its own ids (same phases)."""
+    return dataclasses.replace(plan, groups=groups)
