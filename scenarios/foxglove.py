@@ -112,7 +112,31 @@ def map_scene_update(roadmap: RoadMap, ns: int) -> SceneUpdate:
                 lines=[polyline(ring, (1, 1, 1, 0.6), 0.2)],
             )
         )
-    return SceneUpdate(entities=entities)
+    return SceneUpdate(entities=entities + _imported_entities(roadmap, ns))
+
+
+def _imported_entities(roadmap: RoadMap, ns: int) -> list[SceneEntity]:
+    """Walkways and painted road lines (imported maps only; yellow lines drawn yellow)."""
+    entities = [
+        SceneEntity(
+            timestamp=stamp(ns),
+            frame_id=WORLD_FRAME,
+            id=f"walkway/{walk.id}",
+            lines=[polyline(np.vstack([walk.polygon, walk.polygon[:1]]), (0.6, 0.7, 0.55, 0.6), 0.1)],
+        )
+        for walk in roadmap.walkways
+    ]
+    for line in roadmap.road_lines:
+        rgba = (0.95, 0.8, 0.2, 0.9) if "yellow" in line.kind else (1, 1, 1, 0.9)
+        entities.append(
+            SceneEntity(
+                timestamp=stamp(ns),
+                frame_id=WORLD_FRAME,
+                id=f"line/{line.id}",
+                lines=[polyline(line.points, rgba, 0.15)],
+            )
+        )
+    return entities
 
 
 def box_cube(

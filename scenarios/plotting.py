@@ -11,7 +11,14 @@ from scenarios.geometry import box_corners, rear_axle_to_center
 from scenarios.scenario import Scenario
 from scenarios.types import EGO, AgentType, AreaLayer, LightState
 
-AREA_COLORS = {AreaLayer.ROADBLOCK: "#d9d9d9", AreaLayer.INTERSECTION: "#c9d8e8", AreaLayer.CARPARK: "#e8dcc9"}
+AREA_COLORS = {
+    AreaLayer.ROADBLOCK: "#d9d9d9",
+    AreaLayer.INTERSECTION: "#c9d8e8",
+    AreaLayer.CARPARK: "#e8dcc9",
+    AreaLayer.GENERIC: "#e0e0d4",
+}
+WALKWAY_COLOR = "#b9c7a8"
+YELLOW_LINE = "#e2be3c"
 AGENT_COLORS = {
     AgentType.VEHICLE: "#3b6fd8",
     AgentType.PEDESTRIAN: "#f08a1c",
@@ -27,14 +34,22 @@ LIGHT_COLORS = {
 
 
 def draw_map(ax, scenario: Scenario) -> None:
-    """Drivable areas, lane boundaries and centrelines, crosswalks."""
-    for area in scenario.roadmap.areas:
+    """Walkways, drivable areas, lane boundaries (painted lines on imported maps), centrelines, crosswalks."""
+    roadmap = scenario.roadmap
+    for walkway in roadmap.walkways:
+        ax.fill(walkway.polygon[:, 0], walkway.polygon[:, 1], color=WALKWAY_COLOR, zorder=0, lw=0)
+    for area in roadmap.areas:
         ring = np.vstack([area.polygon, area.polygon[:1]])
         ax.fill(ring[:, 0], ring[:, 1], color=AREA_COLORS[area.layer], zorder=0, lw=0)
-    for lane in scenario.roadmap.lanes:
-        for line in (lane.left_boundary, lane.right_boundary):
-            ax.plot(line[:, 0], line[:, 1], color="white", lw=0.6, zorder=1)
+    for lane in roadmap.lanes:
+        if not roadmap.road_lines:
+            for line in (lane.left_boundary, lane.right_boundary):
+                ax.plot(line[:, 0], line[:, 1], color="white", lw=0.6, zorder=1)
         ax.plot(lane.centerline[:, 0], lane.centerline[:, 1], color="#9ab", lw=0.4, ls="--", zorder=1)
+    for painted in roadmap.road_lines:
+        color = YELLOW_LINE if "yellow" in painted.kind else "white"
+        style = "--" if painted.kind.startswith("dashed") else "-"
+        ax.plot(painted.points[:, 0], painted.points[:, 1], color=color, lw=0.8, ls=style, zorder=1)
     for walk in scenario.roadmap.crosswalks:
         ax.fill(walk.polygon[:, 0], walk.polygon[:, 1], color="white", alpha=0.7, zorder=1, hatch="///", lw=0)
 

@@ -21,7 +21,7 @@ from metis_eval.recording.reader import Recording
 from metrics.scoring import simulate_from
 from scenarios.geometry import box_corners, rear_axle_to_center, to_world
 from scenarios.logs import Tracks
-from scenarios.plotting import AGENT_COLORS, AREA_COLORS, LIGHT_COLORS, draw_map
+from scenarios.plotting import AGENT_COLORS, AREA_COLORS, LIGHT_COLORS, WALKWAY_COLOR, YELLOW_LINE, draw_map
 from scenarios.types import EGO, SIM_DT, AgentType, LightState
 
 FORMATS = (".gif", ".mp4", ".png")
@@ -201,7 +201,7 @@ def _palette(image):
     from PIL import Image, ImageColor
 
     colors = [EGO_COLOR, PLAN_COLOR, TRACKED_COLOR, DRIVEN_COLOR, ROUTE_COLOR, "#ffffff", "#000000"]
-    colors += [*AGENT_COLORS.values(), *LIGHT_COLORS.values(), *AREA_COLORS.values()]
+    colors += [*AGENT_COLORS.values(), *LIGHT_COLORS.values(), *AREA_COLORS.values(), WALKWAY_COLOR, YELLOW_LINE]
     exact = list(dict.fromkeys(ImageColor.getrgb(c)[:3] for c in colors))
     rest = image.quantize(colors=256 - len(exact), method=Image.Quantize.MEDIANCUT).getpalette() or []
     flat = [v for rgb in exact for v in rgb] + rest[: 3 * (256 - len(exact))]

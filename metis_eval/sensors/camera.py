@@ -25,6 +25,8 @@ GRASS = (92, 116, 72)
 ASPHALT = (74, 74, 78)
 MARKING = (236, 236, 230)
 JUNCTION = (80, 80, 84)
+SIDEWALK = (150, 148, 140)
+YELLOW = (226, 190, 60)
 AGENT_RGB = {
     AgentType.VEHICLE: (52, 96, 196),
     AgentType.PEDESTRIAN: (230, 130, 40),
@@ -157,19 +159,13 @@ class MapTexture:
     def _layers(self) -> list[tuple[str, list[np.ndarray], np.ndarray, np.ndarray]]:
         """What a tile draws, in drawing order: (kind, shapes, (S, 2) lower and upper bounds)."""
         roadmap = self.roadmap
-        dashes = [
-            dash
-            for lane in roadmap.lanes
-            if not lane.is_intersection
-            for boundary in (lane.left_boundary, lane.right_boundary)
-            for dash in _dashes(boundary, 3.0, 6.0)
-        ]
         rings = [np.vstack([a.polygon, a.polygon[:1]]) for a in roadmap.areas if a.layer.value == "roadblock"]
         layers = [
+            ("sidewalk", [w.polygon for w in roadmap.walkways]),
             ("area", [a.polygon for a in roadmap.areas]),
             ("junction", [lane.polygon_coords for lane in roadmap.lanes if lane.is_intersection]),
             ("crosswalk", [w.polygon for w in roadmap.crosswalks]),
-            ("dash", dashes),
+            *_markings(roadmap),
             ("ring", rings),
             ("stop", [line.points for line in roadmap.stop_lines]),
         ]
@@ -196,12 +192,15 @@ class MapTexture:
                 shape = shapes[k]
                 if kind == "area":
                     draw.polygon(px(shape), fill=ASPHALT)
+                elif kind == "sidewalk":
+                    draw.polygon(px(shape), fill=SIDEWALK)
                 elif kind == "junction":
                     draw.polygon(px(shape), fill=JUNCTION)
                 elif kind == "crosswalk":
                     _zebra(draw, shape, px)
                 else:
-                    draw.line(px(shape), fill=MARKING, width=thick if kind == "stop" else thin)
+                    colour = YELLOW if kind == "yellow" else MARKING
+                    draw.line(px(shape), fill=colour, width=thick if kind == "stop" else thin)
         return np.asarray(image)  # row = y, column = x (texture space)
 
     def sample(self, x: np.ndarray, y: np.ndarray, level: np.ndarray) -> np.ndarray:
@@ -229,6 +228,24 @@ def _bounds(shapes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     if not shapes:
         return np.zeros((0, 2)), np.zeros((0, 2))
     return np.array([s.min(axis=0) for s in shapes]), np.array([s.max(axis=0) for s in shapes])
+
+
+def _markings(roadmap) -> list[tuple[str, list[np.ndarray]]]:
+    """Painted lines: an imported map's road lines by kind, else every road lane's boundaries dashed."""
+    if not roadmap.road_lines:
+        dashes = [
+            dash
+            for lane in roadmap.lanes
+            if not lane.is_intersection
+            for boundary in (lane.left_boundary, lane.right_boundary)
+            for dash in _dashes(boundary, 3.0, 6.0)
+        ]
+        return [("dash", dashes)]
+    white, yellow = [], []
+    for line in roadmap.road_lines:
+        pieces = _dashes(line.points, 3.0, 6.0) if line.kind.startswith("dashed") else [line.points]
+        (yellow if "yellow" in line.kind else white).extend(pieces)
+    return [("dash", white), ("yellow", yellow)]
 
 
 def _dashes(line: np.ndarray, dash: float, gap: float) -> list[np.ndarray]:
