@@ -48,6 +48,18 @@ def assert_agree(reference, simulated, what: str) -> None:
 
 
 @pytest.mark.parametrize("ego", [logged_ego, straight_ego], ids=["logged-ego", "straight-ego"])
+def test_array_drivers_agree_with_highway_env_on_every_town_mini_scene(ego):
+    """The same on the CARLA towns' polyline lanes (scenarios.polyline_lane)."""
+    suite = load_suite("town-mini")
+    for scene_id in suite.scene_ids:
+        sc = suite.load(scene_id)
+        states = ego(sc)
+        reference = reference_reactive.reactive_rollout(sc, sc.current_index, states)
+        simulated = reactive_rollout(sc, sc.current_index, states)
+        assert_agree(reference, simulated, f"{sc.id} ({ego.__name__})")
+
+
+@pytest.mark.parametrize("ego", [logged_ego, straight_ego], ids=["logged-ego", "straight-ego"])
 def test_array_drivers_agree_with_highway_env_on_every_mini_scene(mini, ego):
     for sc in mini:
         states = ego(sc)
