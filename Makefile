@@ -23,14 +23,18 @@ $(STAMP): pyproject.toml
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadfile -q --durations=15
 
-# The main job: the shipped Metis checkpoint and the baselines on the shipped mini suite in both
-# modes, the leaderboard (markdown on stdout, HTML report), and a GIF of one Metis scene.
+# The main job: the shipped Metis checkpoint and the baselines on the shipped suites (mini and
+# town-mini, on the CARLA towns) in both modes, the leaderboard (markdown on stdout, HTML
+# report), and GIFs of one Metis scene of each suite.
 DEMO_OUT := out/demo
 demo: setup
 	$(BIN)/metis-eval leaderboard configs/demo.toml --out $(DEMO_OUT)
 	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/mini-00003-cut_in.closed-loop.mcap \
 		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.gif
-	@echo "report: $(DEMO_OUT)/leaderboard.html   animation: $(DEMO_OUT)/mini-00003-cut_in.gif"
+	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/town-mini-00013-crossing.closed-loop.mcap \
+		--rescore --render $(DEMO_OUT)/town-mini-00013-crossing.gif
+	@echo "report: $(DEMO_OUT)/leaderboard.html   animations: $(DEMO_OUT)/mini-00003-cut_in.gif" \
+		"$(DEMO_OUT)/town-mini-00013-crossing.gif"
 
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
