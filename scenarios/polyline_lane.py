@@ -34,6 +34,8 @@ class PolylineTables:
         seg_heading: (..., P - 1) unwrapped segment headings in rad.
         seg_mid: (..., P - 1) arc length of each segment's midpoint in m.
         num_segments: (...) real segments per polyline.
+        lower, upper: (..., P - 1) clamp bounds of the projection on each segment (-inf on the
+            first, +inf on the last: the lane extends straight beyond its ends).
     """
 
     vertices: np.ndarray
@@ -43,6 +45,8 @@ class PolylineTables:
     seg_heading: np.ndarray
     seg_mid: np.ndarray
     num_segments: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
 
 
 def polyline_tables(vertices: np.ndarray) -> PolylineTables:
@@ -53,6 +57,10 @@ def polyline_tables(vertices: np.ndarray) -> PolylineTables:
     if vertices.shape[0] < 2 or (seg_length <= 0.0).any():
         raise ValueError(f"a polyline lane needs >= 2 distinct consecutive points, got {vertices.shape[0]} points")
     cum = np.concatenate([[0.0], np.cumsum(seg_length)])
+    lower = np.zeros(seg_length.shape)
+    lower[0] = -np.inf
+    upper = seg_length.copy()
+    upper[-1] = np.inf
     return PolylineTables(
         vertices=vertices,
         direction=delta / seg_length[:, None],
@@ -61,6 +69,8 @@ def polyline_tables(vertices: np.ndarray) -> PolylineTables:
         seg_heading=np.unwrap(np.arctan2(delta[:, 1], delta[:, 0])),
         seg_mid=cum[:-1] + seg_length / 2.0,
         num_segments=np.array(len(seg_length)),
+        lower=lower,
+        upper=upper,
     )
 
 
@@ -83,6 +93,8 @@ def pad_tables(tables: list[PolylineTables], width: int | None = None) -> Polyli
         seg_heading=np.stack([pad(t.seg_heading, width - 1) for t in tables]),
         seg_mid=np.stack([pad(t.seg_mid, width - 1) for t in tables]),
         num_segments=np.array([int(t.num_segments) for t in tables], dtype=np.int64),
+        lower=np.stack([pad(t.lower, width - 1) for t in tables]),
+        upper=np.stack([pad(t.upper, width - 1) for t in tables]),
     )
 
 
@@ -100,43 +112,33 @@ def project(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     last = np.asarray(t.num_segments)[..., None] - 1
     lower = np.where(k == 0, -np.inf, 0.0)
     upper = np.where(k == last, np.inf, t.seg_length)
-    clamped = np.clip(along, lower, upper)
+    clamped = np.minimum(np.maximum(along, lower), upper)
     foot_x = delta[..., 0] - clamped * t.direction[..., 0]
     foot_y = delta[..., 1] - clamped * t.direction[..., 1]
     distance = np.where(k <= last, foot_x * foot_x + foot_y * foot_y, np.inf)
     best = np.argmin(distance, axis=-1)
-    s = _pick(np.broadcast_to(t.cum[..., :-1], distance.shape), best) + _pick(clamped, best)
-    dx, dy = (
-        _pick(np.broadcast_to(t.direction[..., 0], distance.shape), best),
-        _pick(np.broadcast_to(t.direction[..., 1], distance.shape), best),
+    # One gather of every per-segment quantity at the closest segment.
+    shape = distance.shape
+    stack = np.stack(
+        [
+            np.broadcast_to(t.cum[..., :-1], shape),
+            clamped,
+            np.broadcast_to(t.direction[..., 0], shape),
+            np.broadcast_to(t.direction[..., 1], shape),
+            delta[..., 0],
+            delta[..., 1],
+        ],
+        axis=-1,
     )
-    r = dx * _pick(delta[..., 1], best) - dy * _pick(delta[..., 0], best)
-    return s, r
-
-
-def _bounds(t: PolylineTables) -> tuple[np.ndarray, np.ndarray]:
-    """Clamp bounds of one polyline's segments (open before the first and after the last vertex)."""
-    found = _BOUNDS.get(id(t))
-    if found is None or found[0] is not t:
-        lower = np.zeros(t.seg_length.shape)
-        lower[0] = -np.inf
-        upper = t.seg_length.copy()
-        upper[-1] = np.inf
-        found = _BOUNDS[id(t)] = (t, lower, upper)
-        if len(_BOUNDS) > 20_000:
-            _BOUNDS.clear()
-    return found[1], found[2]
-
-
-_BOUNDS: dict[int, tuple] = {}
+    cum, along_best, dx, dy, px, py = np.moveaxis(np.take_along_axis(stack, best[..., None, None], axis=-2)[..., 0, :], -1, 0)
+    return cum + along_best, dx * py - dy * px
 
 
 def project_one(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`project` for one unpadded polyline and (N, 2) points, with plain indexing (fast)."""
     delta = points[:, None, :] - t.vertices[None, :-1, :]
     along = delta[..., 0] * t.direction[:, 0] + delta[..., 1] * t.direction[:, 1]
-    lower, upper = _bounds(t)
-    clamped = np.minimum(np.maximum(along, lower), upper)
+    clamped = np.minimum(np.maximum(along, t.lower), t.upper)
     foot_x = delta[..., 0] - clamped * t.direction[:, 0]
     foot_y = delta[..., 1] - clamped * t.direction[:, 1]
     best = np.argmin(foot_x * foot_x + foot_y * foot_y, axis=-1)
@@ -215,6 +217,14 @@ class PolylineLane(AbstractLane):
         priority: int = 0,
     ) -> None:
         self.tables = polyline_tables(centerline)
+        t = self.tables
+        # Plain floats for the one-point projection highway-env asks for several times per
+        # vehicle and step: a Python loop over a few segments beats numpy's per-call overhead
+        # and does the same IEEE operations in the same order (the same bits as ``project``).
+        self._segments = [
+            tuple(float(v) for v in row)
+            for row in np.column_stack([t.vertices[:-1], t.direction, t.lower, t.upper, t.cum[:-1]])
+        ]
         self.width = float(width)
         self.length = float(self.tables.cum[-1])
         self.speed_limit = speed_limit
@@ -241,8 +251,16 @@ class PolylineLane(AbstractLane):
 
     def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
         """(arc length, lateral offset) of a world point."""
-        s, r = project_one(self.tables, np.asarray(position, dtype=np.float64)[None, :2])
-        return float(s[0]), float(r[0])
+        x, y = float(position[0]), float(position[1])
+        best, found = np.inf, (0.0, 0.0)
+        for x0, y0, dx, dy, lower, upper, cum in self._segments:
+            ex, ey = x - x0, y - y0
+            along = min(max(ex * dx + ey * dy, lower), upper)
+            fx, fy = ex - along * dx, ey - along * dy
+            distance = fx * fx + fy * fy
+            if distance < best:
+                best, found = distance, (cum + along, dx * ey - dy * ex)
+        return found
 
     def local_coordinates_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(arc length, lateral offset) of (N, 2) world points."""
