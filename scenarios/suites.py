@@ -392,8 +392,11 @@ def load_suite(name: str, root: str | os.PathLike | None = None) -> Suite:
 
 
 def find_scene(scene_id: str, root: str | os.PathLike | None = None) -> tuple[Suite, str]:
-    """The suite holding ``scene_id`` (its prefix names the suite)."""
-    suite_name = scene_id.split("-", 1)[0]
+    """The suite holding ``scene_id`` (its prefix names the suite: ``<suite>-<index>-<type>``)."""
+    # Suite names may hold dashes (town-mini): the prefix is what precedes the 5-digit index.
+    parts = scene_id.split("-")
+    at = next((i for i, p in enumerate(parts) if i and len(p) == 5 and p.isdigit()), 1)
+    suite_name = "-".join(parts[:at])
     suite = load_suite(suite_name, root)
     suite.row(scene_id)
     return suite, scene_id

@@ -164,3 +164,9 @@ def test_the_camera_texture_paints_sidewalks_and_yellow_lines(town_mini):
     pixels = np.concatenate([t.reshape(-1, 3) for t in tiles])
     for colour in (SIDEWALK, YELLOW):
         assert (pixels == np.array(colour, dtype=np.uint8)).all(axis=1).any(), colour
+
+
+def test_scene_ids_of_dashed_suite_names_find_their_suite():
+    suite, scene_id = suites.find_scene("town-mini-00006-roundabout")
+    assert suite.name == "town-mini" and scene_id == "town-mini-00006-roundabout"
+    assert suites.find_scene("mini-00003-cut_in")[0].name == "mini"
