@@ -130,7 +130,8 @@ def project(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ],
         axis=-1,
     )
-    cum, along_best, dx, dy, px, py = np.moveaxis(np.take_along_axis(stack, best[..., None, None], axis=-2)[..., 0, :], -1, 0)
+    picked = np.take_along_axis(stack, best[..., None, None], axis=-2)[..., 0, :]
+    cum, along_best, dx, dy, px, py = np.moveaxis(picked, -1, 0)
     return cum + along_best, dx * py - dy * px
 
 

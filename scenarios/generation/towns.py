@@ -21,6 +21,7 @@ from scenarios.generation import recipes as R
 from scenarios.generation.roads import LaneMeta, RoadDesign
 from scenarios.generation.signals import MultiPlan, anchored, renamed, two_group_plan
 from scenarios.generation.world import EgoSpec, SceneSpec, SpawnerSpec, VehicleSpec, WalkerSpec
+from scenarios.geometry import box_corners
 from scenarios.hwenv import lane_index_of, network_from_roadmap
 from scenarios.maps.crop import crop
 from scenarios.maps.opendrive import STRAIGHT_TURN, TownMap, load_town, turn_of
@@ -46,6 +47,7 @@ BEFORE = 110.0  # m of route before the manoeuvre
 AFTER = 90.0  # m of route after it
 TOWN_SPEED = 11.0  # m/s the expert aims at on town streets
 NEAR = 45.0  # m from the route within which lanes start with traffic (spawners feed the rest)
+MAX_VEHICLES = 32  # vehicles at the start (wide towns fill 80 slots; a scene needs those near the ego)
 
 
 @dataclasses.dataclass
@@ -168,27 +170,45 @@ def _only(plan, groups: tuple[int, ...]):
 
 
 def _traffic(scene: TownScene, rng, s_ego: float, density: float) -> tuple[list[VehicleSpec], list[SpawnerSpec]]:
-    """Vehicles on every road lane of the crop with random routes; spawners where the crop begins."""
-    vehicles, spawners = [], []
+    """Vehicles on the road lanes near the route with random routes; spawners where the crop begins.
+
+    A slot whose box (grown by 1.5 m) would touch an earlier vehicle's is skipped (merging lanes
+    end, and lane sections overlap, at the same place); at most ``MAX_VEHICLES`` start, the
+    nearest to the ego's start first.
+    """
     keep_clear = shapely.LineString(
         [scene.path.point_at(s) for s in np.arange(max(s_ego - 20.0, 0.0), s_ego + 50.0, 2.0)]
     ).buffer(6.0)
     near = shapely.LineString(scene.path.points).buffer(NEAR)
-    roadmap = scene.roadmap
-    for lane in roadmap.lanes:
+    start = shapely.Point(scene.path.point_at(s_ego))
+    slots = []
+    for lane in scene.roadmap.lanes:
         if lane.is_intersection or not near.intersects(shapely.LineString(lane.centerline)):
             continue
+        hw_lane = scene.design.lane(lane_index_of(lane.id))
         for s in R.lane_slots(lane.length - 6.0, rng, 9.0, density, start=3.0):
-            index = lane_index_of(lane.id)
-            position = scene.design.lane(index).position(s, 0.0)
-            if keep_clear.contains(shapely.Point(position)):
-                continue
-            vehicles.append(_vehicle(scene, rng, lane, s))
-        if not lane.predecessors and density > 0:
-            spawners.append(
-                SpawnerSpec(lane_index_of(lane.id), 0.1 * density, lambda r, lane=lane: _vehicle(scene, r, lane, 2.0))
-            )
+            point = shapely.Point(hw_lane.position(s, 0.0))
+            if near.contains(point) and not keep_clear.contains(point):
+                slots.append((point.distance(start), lane, s, _vehicle(scene, rng, lane, s)))
+    vehicles, boxes = [], []
+    for _, lane, s, vehicle in sorted(slots, key=lambda slot: slot[0]):
+        box = _box(scene, lane, s, vehicle)
+        if len(vehicles) < MAX_VEHICLES and not any(box.intersects(other) for other in boxes):
+            vehicles.append(vehicle)
+            boxes.append(box)
+    spawners = [
+        SpawnerSpec(lane_index_of(lane.id), 0.1 * density, lambda r, lane=lane: _vehicle(scene, r, lane, 2.0))
+        for lane in scene.roadmap.lanes
+        if not lane.is_intersection and not lane.predecessors and density > 0
+    ]
     return vehicles, spawners
+
+
+def _box(scene: TownScene, lane: Lane, s: float, vehicle: VehicleSpec):
+    hw_lane = scene.design.lane(lane_index_of(lane.id))
+    x, y = hw_lane.position(s, 0.0)
+    corners = box_corners(x, y, hw_lane.heading_at(s), vehicle.length + 3.0, vehicle.width + 3.0)
+    return shapely.Polygon(corners)
 
 
 def _random_route(roadmap: RoadMap, lane: Lane, rng, count: int = 8) -> list[str]:

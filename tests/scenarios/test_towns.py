@@ -160,7 +160,8 @@ def test_the_camera_texture_paints_sidewalks_and_yellow_lines(town_mini):
     scenario = town_mini.load(town_mini.scene_ids[13])
     texture = MapTexture(scenario.roadmap)
     ego = scenario.current_ego_state
-    tiles = [texture.tile(int(np.floor(ego[0] / 64.0)) + dx, int(np.floor(ego[1] / 64.0)) + dy, 0) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    tx, ty = int(np.floor(ego[0] / 64.0)), int(np.floor(ego[1] / 64.0))
+    tiles = [texture.tile(tx + dx, ty + dy, 0) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
     pixels = np.concatenate([t.reshape(-1, 3) for t in tiles])
     for colour in (SIDEWALK, YELLOW):
         assert (pixels == np.array(colour, dtype=np.uint8)).all(axis=1).any(), colour
