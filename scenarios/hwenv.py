@@ -28,8 +28,8 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
-from scenarios import polyline_lane
-from scenarios.polyline_lane import PolylineLane, pad_tables
+from scenarios.lane_arrays import PRUNE_RADIUS
+from scenarios.polyline_lane import PolylineLane
 from scenarios.roadmap import Lane, LaneShape, RoadMap, StopLine
 from scenarios.types import LightState
 
@@ -189,16 +189,27 @@ class FastNetwork(RoadNetwork):
         """Index of the lane minimising highway-env's ``distance_with_heading``."""
         tables = getattr(self, "_tables", None) or self._build_tables()
         indexes, lanes, groups = tables
-        point = np.asarray(position, dtype=np.float64)[None]
-        costs = np.empty(len(lanes))
+        point = np.asarray(position, dtype=np.float64)
+        costs = self._costs(groups, lanes, point, heading, prune=True)
+        if costs.min() > PRUNE_RADIUS:  # pruning is exact only when the best lies within the radius
+            costs = self._costs(groups, lanes, point, heading, prune=False)
+        return indexes[int(np.argmin(costs))]
+
+    def _costs(self, groups, lanes, point: np.ndarray, heading: float | None, prune: bool) -> np.ndarray:
+        """highway-env's ``distance_with_heading`` to every lane (inf for pruned polyline lanes)."""
+        costs = np.full(len(lanes), np.inf)
         for kind, members in groups.items():
-            longs, lats, heads = _coords_and_headings(kind, [lanes[m] for m in members], point[0])
+            if prune and kind == "PolylineLane":
+                members = _near_polylines(lanes, members, point)
+                if not members:
+                    continue
+            longs, lats, heads = _coords_and_headings(kind, [lanes[m] for m in members], point)
             lengths = np.array([lanes[m].length for m in members])
             cost = np.abs(lats) + np.maximum(longs - lengths, 0) + np.maximum(-longs, 0)
             if heading is not None:
                 cost = cost + np.abs(((heading - heads) + np.pi) % (2 * np.pi) - np.pi)
             costs[members] = cost
-        return indexes[int(np.argmin(costs))]
+        return costs
 
     def _build_tables(self):
         indexes, lanes = [], []
@@ -209,6 +220,22 @@ class FastNetwork(RoadNetwork):
                     lanes.append(lane)
         self._tables = (indexes, lanes, _group_by_kind(lanes))
         return self._tables
+
+
+def _near_polylines(lanes: list, members: list[int], point: np.ndarray) -> list[int]:
+    """The polyline lanes of ``members`` whose box lies within ``PRUNE_RADIUS`` of ``point``."""
+    lo, hi = _boxes(tuple(lanes[m] for m in members))
+    gap = np.maximum(np.maximum(lo - point, point - hi), 0.0)
+    near = np.hypot(gap[:, 0], gap[:, 1]) <= PRUNE_RADIUS
+    return [m for m, keep in zip(members, near, strict=True) if keep]
+
+
+@functools.lru_cache(maxsize=64)
+def _boxes(lanes: tuple[PolylineLane, ...]) -> tuple[np.ndarray, np.ndarray]:
+    return (
+        np.array([lane.centerline.min(axis=0) for lane in lanes]),
+        np.array([lane.centerline.max(axis=0) for lane in lanes]),
+    )
 
 
 def _group_by_kind(lanes: list[AbstractLane]) -> dict[str, list[int]]:
@@ -249,19 +276,13 @@ def _coords_and_headings(kind: str, lanes: list[AbstractLane], point: np.ndarray
         lats = direction * (radius - r)
         heads = (direction * longs / radius + start) + np.pi / 2 * direction
         return longs, lats, heads
-    if kind == "PolylineLane":
-        tables = _padded_tables(tuple(lanes))
-        longs, lats = polyline_lane.project(tables, point[None])
-        return longs, lats, polyline_lane.heading_at(tables, longs)
+    if kind == "PolylineLane":  # few lanes once pruned: each lane's own (bit-identical) answers
+        coords = np.array([lane.local_coordinates(point) for lane in lanes], dtype=np.float64).reshape(-1, 2)
+        heads = np.array([lane.heading_at(s) for lane, s in zip(lanes, coords[:, 0], strict=True)])
+        return coords[:, 0], coords[:, 1], heads
     lane = lanes[0]
     s, r = lane.local_coordinates(point)
     return np.array([s]), np.array([r]), np.array([lane.heading_at(s)])
-
-
-@functools.lru_cache(maxsize=64)
-def _padded_tables(lanes: tuple[PolylineLane, ...]):
-    """One padded table of a network's polyline lanes (cached: the closest-lane search asks every step)."""
-    return pad_tables([lane.tables for lane in lanes])
 
 
 class FastRoad(Road):

@@ -20,6 +20,7 @@ from scenarios.polyline_lane import PolylineLane, PolylineTables
 
 STRAIGHT, SINE, CIRCULAR, POLYLINE = 0, 1, 2, 3
 VEHICLE_LENGTH = AbstractLane.VEHICLE_LENGTH  # highway-env's lane margin, 5 m
+PRUNE_RADIUS = 15.0  # m: polyline lanes farther than this are left out of a closest-lane search
 
 
 def wrap_to_pi(x: np.ndarray) -> np.ndarray:
@@ -159,12 +160,27 @@ class LaneArrays:
     def closest(self, points: np.ndarray, headings: np.ndarray | None, candidates: np.ndarray) -> np.ndarray:
         """Row of the lane minimising highway-env's ``distance_with_heading`` for each point.
 
+        Polyline lanes farther than ``PRUNE_RADIUS`` from a point (by bounding box) are left out
+        of its search; that is exact, since such a lane's cost is at least that distance (see
+        :func:`scenarios.polyline_lane._finish`), and a point whose best cost exceeds the radius
+        is searched again over every candidate.
+
         Args:
             points: (N, 2) positions in m.
             headings: (N,) headings in rad (None: position only, as ``distance``).
             candidates: (N, K) rows each point may take (its map's lanes in graph order), -1 padded,
                 or (1, K) rows every point may take; the first of equal costs wins, as in highway-env.
         """
+        if POLYLINE not in self._kinds:
+            return self._closest(points, headings, candidates)[0]
+        full = np.broadcast_to(candidates, (len(points), candidates.shape[1]))
+        rows, cost = self._closest(points, headings, self._near(points, full))
+        far = cost > PRUNE_RADIUS
+        if far.any():
+            rows[far] = self._closest(points[far], None if headings is None else headings[far], full[far])[0]
+        return rows
+
+    def _closest(self, points, headings, candidates) -> tuple[np.ndarray, np.ndarray]:
         lanes = np.maximum(candidates, 0)
         g = self._gather(lanes)
         s, r = self._local(g, points[:, None, :], per_lane=False)
@@ -173,7 +189,26 @@ class LaneArrays:
             cost = cost + np.abs(wrap_to_pi(headings[:, None] - self._heading_at(g, s)))
         cost = np.where(candidates >= 0, cost, np.inf)
         best = np.argmin(cost, axis=1)
-        return candidates[np.arange(len(points)) if len(candidates) > 1 else 0, best]
+        at = np.arange(len(points))
+        return candidates[at if len(candidates) > 1 else 0, best].copy(), cost[at, best]
+
+    def _near(self, points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Each point's candidates within ``PRUNE_RADIUS`` (bounding box), first, in their order."""
+        lo, hi = self._boxes
+        lanes = np.maximum(candidates, 0)
+        gap = np.maximum(np.maximum(lo[lanes] - points[:, None, :], points[:, None, :] - hi[lanes]), 0.0)
+        keep = (np.hypot(gap[..., 0], gap[..., 1]) <= PRUNE_RADIUS) & (candidates >= 0)
+        width = max(int(keep.sum(axis=1).max()), 1)
+        order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+        return np.where(np.take_along_axis(keep, order, axis=1), np.take_along_axis(candidates, order, axis=1), -1)
+
+    @functools.cached_property
+    def _boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(L, 2) lower and upper corners of each polyline lane's box (infinite for other shapes)."""
+        polyline = (self.kind == POLYLINE)[:, None]
+        lo = np.where(polyline, self.poly.vertices.min(axis=1), -np.inf)
+        hi = np.where(polyline, self.poly.vertices.max(axis=1), np.inf)
+        return lo, hi
 
     @classmethod
     def concat(cls, parts: list[LaneArrays]) -> LaneArrays:

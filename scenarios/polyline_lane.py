@@ -17,6 +17,7 @@ Arrays may carry padding: segments at or beyond ``num_segments`` are ignored.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, LineType
@@ -117,22 +118,34 @@ def project(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     foot_y = delta[..., 1] - clamped * t.direction[..., 1]
     distance = np.where(k <= last, foot_x * foot_x + foot_y * foot_y, np.inf)
     best = np.argmin(distance, axis=-1)
-    # One gather of every per-segment quantity at the closest segment.
     shape = distance.shape
-    stack = np.stack(
-        [
-            np.broadcast_to(t.cum[..., :-1], shape),
-            clamped,
-            np.broadcast_to(t.direction[..., 0], shape),
-            np.broadcast_to(t.direction[..., 1], shape),
-            delta[..., 0],
-            delta[..., 1],
-        ],
-        axis=-1,
+    cum = _pick(np.broadcast_to(t.cum[..., :-1], shape), best)
+    dx = _pick(np.broadcast_to(t.direction[..., 0], shape), best)
+    dy = _pick(np.broadcast_to(t.direction[..., 1], shape), best)
+    return _finish(
+        cum,
+        _pick(along, best),
+        _pick(clamped, best),
+        _pick(distance, best),
+        dx,
+        dy,
+        _pick(delta[..., 0], best),
+        _pick(delta[..., 1], best),
     )
-    picked = np.take_along_axis(stack, best[..., None, None], axis=-2)[..., 0, :]
-    cum, along_best, dx, dy, px, py = np.moveaxis(picked, -1, 0)
-    return cum + along_best, dx * py - dy * px
+
+
+def _finish(cum, along, clamped, distance, dx, dy, px, py) -> tuple[np.ndarray, np.ndarray]:
+    """(s, r) from the closest segment's quantities.
+
+    ``r`` is the offset from the segment's line where the projection falls on the segment (or
+    beyond the lane's ends), else the signed distance to the vertex it was clamped to: beyond a
+    bend's outer vertex the line offset understates how far the point is, and a far lane could
+    win the closest-lane search with it. So ``|r| + overshoot`` never falls below the point's
+    distance to the lane, which makes pruning that search by bounding boxes exact.
+    """
+    cross = dx * py - dy * px
+    r = np.where(along == clamped, cross, np.copysign(np.sqrt(distance), cross))
+    return cum + clamped, r
 
 
 def project_one(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,11 +155,19 @@ def project_one(t: PolylineTables, points: np.ndarray) -> tuple[np.ndarray, np.n
     clamped = np.minimum(np.maximum(along, t.lower), t.upper)
     foot_x = delta[..., 0] - clamped * t.direction[:, 0]
     foot_y = delta[..., 1] - clamped * t.direction[:, 1]
-    best = np.argmin(foot_x * foot_x + foot_y * foot_y, axis=-1)
+    distance = foot_x * foot_x + foot_y * foot_y
+    best = np.argmin(distance, axis=-1)
     rows = np.arange(len(points))
-    s = t.cum[best] + clamped[rows, best]
-    r = t.direction[best, 0] * delta[rows, best, 1] - t.direction[best, 1] * delta[rows, best, 0]
-    return s, r
+    return _finish(
+        t.cum[best],
+        along[rows, best],
+        clamped[rows, best],
+        distance[rows, best],
+        t.direction[best, 0],
+        t.direction[best, 1],
+        delta[rows, best, 0],
+        delta[rows, best, 1],
+    )
 
 
 def heading_one(t: PolylineTables, s: float) -> float:
@@ -253,15 +274,18 @@ class PolylineLane(AbstractLane):
     def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
         """(arc length, lateral offset) of a world point."""
         x, y = float(position[0]), float(position[1])
-        best, found = np.inf, (0.0, 0.0)
+        best, found = np.inf, (0.0, 0.0, 0.0, 0.0, 0.0)
         for x0, y0, dx, dy, lower, upper, cum in self._segments:
             ex, ey = x - x0, y - y0
-            along = min(max(ex * dx + ey * dy, lower), upper)
-            fx, fy = ex - along * dx, ey - along * dy
+            along = ex * dx + ey * dy
+            clamped = min(max(along, lower), upper)
+            fx, fy = ex - clamped * dx, ey - clamped * dy
             distance = fx * fx + fy * fy
             if distance < best:
-                best, found = distance, (cum + along, dx * ey - dy * ex)
-        return found
+                best, found = distance, (cum, along, clamped, dx * ey - dy * ex, distance)
+        cum, along, clamped, cross, distance = found
+        r = cross if along == clamped else math.copysign(math.sqrt(distance), cross)
+        return cum + clamped, r
 
     def local_coordinates_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(arc length, lateral offset) of (N, 2) world points."""

@@ -87,3 +87,27 @@ def test_lane_arrays_take_polyline_lanes_with_the_lanes_own_answers():
         for ln in [network.get_lane(("a", "b", 0)), *lanes]
     ]
     assert np.array_equal(best, np.argmin(np.array(costs), axis=0))
+
+
+def test_beyond_a_bend_the_offset_is_the_distance_to_the_vertex():
+    # Outside the L's corner, east of (10, 0) and south of the second leg's start: the line offset
+    # of the first leg would say 0.5 m; the point is 5.02 m from the lane.
+    lane = P.PolylineLane(L_SHAPE)
+    s, r = lane.local_coordinates(np.array([15.0, -0.5]))
+    assert s == 10.0 and r == pytest.approx(-np.hypot(5.0, 0.5))
+
+
+def test_pruned_closest_lane_search_equals_the_full_search():
+    rng = np.random.default_rng(11)
+    network = RoadNetwork()
+    for k in range(30):
+        network.add_lane(f"a{k}", f"b{k}", P.PolylineLane(_random_polyline(rng) + rng.uniform(-150, 150, 2)))
+    table = lane_arrays(network)
+    points = rng.uniform(-170.0, 170.0, size=(300, 2))
+    headings = rng.uniform(-np.pi, np.pi, 300)
+    candidates = np.arange(30)[None]
+    pruned = table.closest(points, headings, candidates)
+    full = table._closest(points, headings, np.broadcast_to(candidates, (300, 30)))[0]
+    assert np.array_equal(pruned, full)
+    for point, heading, row in zip(points[:60], headings[:60], pruned[:60], strict=True):
+        assert network.get_closest_lane_index(point, heading) == table.index[row]
