@@ -33,15 +33,15 @@ ORACLE_MARK = "\u2020"
 COLUMNS = ("epdms", "pdms", *HEADLINE, "stage1", "stage2")
 
 
-def cell_values(cell: dict[str, Any]) -> dict[str, float]:
-    """The numeric columns of one cell."""
+def cell_values(cell: dict[str, Any]) -> dict[str, float | None]:
+    """The numeric columns of one cell; a stage the protocol does not drive is None (one-stage has no stage 2)."""
     summary = cell["summary"]
     return {
         "epdms": summary["epdms"],
         "pdms": summary["pdms"],
         **{k: summary["subscores"][k] for k in HEADLINE},
-        "stage1": summary["stages"].get("1", 0.0),
-        "stage2": summary["stages"].get("2", 0.0),
+        "stage1": summary["stages"].get("1"),
+        "stage2": summary["stages"].get("2"),
     }
 
 
@@ -60,7 +60,7 @@ def heading(suite: str, rows: Sequence[dict[str, Any]]) -> str:
 
 def _best(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
     fair = [cell_values(c) for c in rows if not c["oracle"]]
-    return {k: max(v[k] for v in fair) for k in COLUMNS} if fair else {}
+    return {k: max((v[k] for v in fair if v[k] is not None), default=None) for k in COLUMNS} if fair else {}
 
 
 def _label(cell: dict[str, Any]) -> str:
@@ -75,6 +75,8 @@ def table_row(cell: dict[str, Any], best: dict[str, float]) -> list[tuple[str, b
     values = cell_values(cell)
 
     def number(key: str, extra: str = "") -> tuple[str, bool]:
+        if values[key] is None:
+            return "\u2013", False
         bold = not cell["oracle"] and bool(best) and values[key] == best[key]
         return f"{100 * values[key]:.1f}{extra}", bold
 
@@ -139,7 +141,7 @@ def write_csv(path: Path, cells: Sequence[dict[str, Any]]) -> None:
                 [c["entry"], c["agent"], c["suite"], c["mode"], c.get("protocol", ""), c.get("traffic", "")]
                 + [c["oracle"], c["summary"]["num_scenes"]]
                 + [f"{c['summary']['coverage']:.6f}", f"{c['ci'][0]:.6f}", f"{c['ci'][1]:.6f}"]
-                + [f"{values[k]:.6f}" for k in COLUMNS]
+                + ["" if values[k] is None else f"{values[k]:.6f}" for k in COLUMNS]
             )
 
 
