@@ -18,7 +18,7 @@ import numpy as np
 
 from scenarios.generation.generate import SceneRejected, generate_scene
 from scenarios.mcap_io import read_scenario, write_scenario
-from scenarios.types import ScenarioType
+from scenarios.types import DRIVING_TYPES, ScenarioType
 
 
 def bench_type(scene_type: ScenarioType, count: int, out: Path) -> dict:
@@ -62,7 +62,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for scene_type in ScenarioType:
+        for scene_type in DRIVING_TYPES:
             row = bench_type(scene_type, args.per_type, Path(tmp))
             rows.append(row)
             print(

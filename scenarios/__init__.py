@@ -5,7 +5,7 @@ Nothing here imports ``metrics``, ``agents`` or ``metis_eval``.
 
 from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadMap, StopLine
-from scenarios.scenario import Route, Scenario, Stage2Variant, instruction_for
+from scenarios.scenario import Route, Scenario, Stage2Variant, WalkTask, instruction_for
 from scenarios.types import (
     EGO,
     SIM_DT,
@@ -44,5 +44,6 @@ __all__ = [
     "TrafficLights",
     "ValidationError",
     "VehicleParameters",
+    "WalkTask",
     "instruction_for",
 ]

@@ -13,7 +13,7 @@ import numpy as np
 
 from scenarios.logs import EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadLine, RoadMap, StopLine, Walkway
-from scenarios.scenario import Route, Stage2Variant
+from scenarios.scenario import Route, Stage2Variant, WalkTask
 from scenarios.types import AreaLayer
 from scenarios.validation import ValidationError, describe
 
@@ -223,6 +223,16 @@ def route_from_dict(data: Mapping[str, Any], field: str = "route") -> Route:
         lane_ids=tuple(require(data, "lane_ids", f"{field}.lane_ids")),
         centerline=as_array(require(data, "centerline", f"{field}.centerline"), np.float64, f"{field}.centerline"),
     )
+
+
+def walk_to_dict(walk: WalkTask) -> dict[str, Any]:
+    """Encode a walking task."""
+    return {"target": _floats(walk.target)}
+
+
+def walk_from_dict(data: Mapping[str, Any], field: str = "walk") -> WalkTask:
+    """Decode a walking task."""
+    return WalkTask(target=as_array(require(data, "target", f"{field}.target"), np.float64, f"{field}.target", (2,)))
 
 
 def variant_to_dict(variant: Stage2Variant) -> dict[str, Any]:

@@ -6,7 +6,7 @@ One file per scene. JSON-schema channels carry the data model; Foxglove channels
 =====================  ===========================  ============================================
 topic                  schema                       content
 =====================  ===========================  ============================================
-/scenario/header       metis_eval.ScenarioHeader    ids, tags, route, instruction (once)
+/scenario/header       metis_eval.ScenarioHeader    ids, tags, route, instruction, walk task (once)
 /scenario/map          metis_eval.RoadMap           lanes, areas, stop lines, crosswalks (once)
 /scenario/agents       metis_eval.Agents            track ids, types, sizes (once)
 /scenario/variants     metis_eval.Stage2Variants    synthetic stage-2 starts (once)
@@ -144,6 +144,24 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
 }
 
 
+WALK_HEADER_SCHEMA = (
+    "metis_eval.WalkScenarioHeader",
+    json_schema(
+        "WalkScenarioHeader",
+        {
+            **json.loads(SCHEMAS["/scenario/header"][1])["properties"],
+            "walk": {"type": "object", "properties": {"target": {**_NUMS, "minItems": 2, "maxItems": 2}}},
+        },
+    ),
+)
+"""A walking scene's header schema: the driving one plus its walk task. Driving scenes keep the
+old schema, so their files stay byte for byte what they were."""
+
+
+def _header_schema_names() -> tuple[str, str]:
+    return SCHEMAS["/scenario/header"][0], WALK_HEADER_SCHEMA[0]
+
+
 def write_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
     """Validate ``scenario`` and write it as one MCAP file (via a temporary file, atomically).
 
@@ -182,7 +200,7 @@ def read_scenario_bytes(data: bytes, name: str) -> Scenario:
 def _write(scenario: Scenario, stream) -> None:
     writer = Writer(stream, chunk_size=512 * 1024, compression=CompressionType.ZSTD)
     writer.start(profile=PROFILE, library=f"metis-eval {FORMAT}/{FORMAT_VERSION}")
-    channels = _register_channels(writer)
+    channels = _register_channels(writer, walking=scenario.walk is not None)
     writer.add_metadata(
         FORMAT, {"format_version": str(FORMAT_VERSION), "id": scenario.id, "content_hash": scenario.content_hash}
     )
@@ -192,9 +210,11 @@ def _write(scenario: Scenario, stream) -> None:
     writer.finish()
 
 
-def _register_channels(writer: Writer) -> dict[str, int]:
+def _register_channels(writer: Writer, walking: bool) -> dict[str, int]:
     channels = {}
     for topic, (name, schema) in SCHEMAS.items():
+        if walking and topic == "/scenario/header":
+            name, schema = WALK_HEADER_SCHEMA
         schema_id = writer.register_schema(name=name, encoding="jsonschema", data=schema)
         channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -225,6 +245,7 @@ def header_dict(scenario: Scenario) -> dict[str, Any]:
         "instruction": scenario.instruction,
         "content_hash": scenario.content_hash,
         "route": codec.route_to_dict(scenario.route),
+        **({"walk": codec.walk_to_dict(scenario.walk)} if scenario.walk is not None else {}),
     }
 
 
@@ -317,6 +338,8 @@ def _check_topics(path: str | os.PathLike, topics: dict[str, str]) -> None:
             f"(found {sorted(topics) or 'none'})",
         )
     for topic, (name, _) in SCHEMAS.items():
+        if topic == "/scenario/header" and topics[topic] in _header_schema_names():
+            continue
         if topics[topic] != name:
             raise McapFileError(path, f"channel {topic} has schema {topics[topic]!r}, expected {name!r}")
 
@@ -371,6 +394,7 @@ def _build(by_topic: dict[str, list[dict[str, Any]]]) -> Scenario:
             codec.variant_from_dict(v, f"variants[{i}]")
             for i, v in enumerate(req(by_topic["/scenario/variants"][0], "variants", "variants"))
         ),
+        walk=codec.walk_from_dict(header["walk"], "header.walk") if "walk" in header else None,
     )
 
 

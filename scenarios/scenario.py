@@ -7,6 +7,7 @@ import enum
 import functools
 import hashlib
 import struct
+import typing
 
 import numpy as np
 
@@ -16,6 +17,7 @@ from scenarios.roadmap import RoadMap
 from scenarios.types import (
     SIM_DT,
     STATE_DIM,
+    WALKING_TYPES,
     Command,
     ScenarioType,
     SceneKind,
@@ -100,6 +102,25 @@ class Stage2Variant:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class WalkTask:
+    """The urban-navigation task of a walking scene: the ego is a person walking to a target.
+
+    In a walking scene the ego log is the expert walker (its state's x, y and heading; the
+    vehicle columns stay zero), the route's centreline is the path it planned (the route names
+    no lanes), and the commands are all ``UNKNOWN``.
+
+    Attributes:
+        target: (2,) float64 metres, world frame: where the walker is asked to go.
+    """
+
+    target: np.ndarray
+
+    def validate(self) -> None:
+        """Raise :class:`ValidationError` on a bad field."""
+        check_array("WalkTask.target", self.target, np.float64, (2,))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class Scenario:
     """One scene: map, expert drive, traffic, lights, route, commands and stage-2 variants.
 
@@ -120,7 +141,10 @@ class Scenario:
         seed: Generator seed that produced the scene.
         generator_version: Version of the generator (part of the suite manifest).
         variants: Stage-2 starts of an original scene.
+        walk: The walking task of an urban-navigation scene (None for driving).
     """
+
+    HASHED_WHEN_PRESENT: typing.ClassVar[tuple[str, ...]] = ("walk",)
 
     id: str
     scenario_type: ScenarioType
@@ -138,6 +162,7 @@ class Scenario:
     seed: int = 0
     generator_version: str = ""
     variants: tuple[Stage2Variant, ...] = ()
+    walk: WalkTask | None = None
 
     @property
     def num_steps(self) -> int:
@@ -180,8 +205,26 @@ class Scenario:
         steps = self.ego.num_steps
         self.tracks.validate(steps)
         self.lights.validate(steps)
-        self.route.validate(self.roadmap)
+        self._validate_task()
         self._validate_scalars(steps)
+
+    def _validate_task(self) -> None:
+        """A driving scene's route names lanes of its map; a walking scene's names none."""
+        if self.walk is None:
+            if self.scenario_type in WALKING_TYPES:
+                raise ValidationError("Scenario.walk", f"a WalkTask for a {self.scenario_type.value} scene", "None")
+            self.route.validate(self.roadmap)
+            return
+        if not isinstance(self.walk, WalkTask):
+            raise ValidationError("Scenario.walk", "WalkTask or None", describe(self.walk))
+        if self.scenario_type not in WALKING_TYPES:
+            raise ValidationError(
+                "Scenario.scenario_type", "a walking type for a scene with a walk", self.scenario_type.value
+            )
+        self.walk.validate()
+        if self.route.roadblock_ids or self.route.lane_ids:
+            raise ValidationError("Scenario.route", "no lane ids in a walking scene", describe(self.route.lane_ids))
+        check_array("Route.centerline", self.route.centerline, np.float64, (None, 2))
 
     def _validate_scalars(self, steps: int) -> None:
         check_array("Scenario.commands", self.commands, np.int8, (steps,))

@@ -21,10 +21,11 @@ from pathlib import Path
 
 from scenarios.mcap_io import FORMAT_VERSION, read_scenario, write_scenario
 from scenarios.scenario import Scenario
-from scenarios.types import ScenarioType
+from scenarios.types import DRIVING_TYPES, WALKING_TYPES, ScenarioType
 
 SHIPPED_ROOT = Path(__file__).parent / "data"
 MAX_ATTEMPTS = 60
+BASE_STRIDE = 7
 _T = ScenarioType
 
 
@@ -45,6 +46,12 @@ class SuiteSpec:
             ``navsim-idm`` (NAVSIM's reactive IDM, which its two-stage script uses in both stages).
         towns: CARLA towns the scenes are made on (empty: the synthetic highway-env families).
             Scene ``i`` takes the ``i // len(types)``-th town, in turn, of those that have its type.
+        task: ``drive`` or ``walk`` (urban navigation: CityWalker-style samples and metrics).
+        base_suite: A walking suite's scenes are made on this town suite's scenes (its maps,
+            vehicles and lights); attempt ``a`` of scene ``i`` uses base scene
+            ``(i + a * BASE_STRIDE) % base_scenes``, so a base that cannot host the type is
+            left for the next.
+        base_scenes: How many of the base suite's first scenes a walking suite draws on.
     """
 
     name: str
@@ -55,6 +62,13 @@ class SuiteSpec:
     protocol: str = "two-stage"
     traffic: str = "log"
     towns: tuple[str, ...] = ()
+    task: str = "drive"
+    base_suite: str = ""
+    base_scenes: int = 0
+
+    def base_index(self, index: int, attempt: int) -> int:
+        """The base scene of an attempt at walking scene ``index``."""
+        return (index + attempt * BASE_STRIDE) % self.base_scenes
 
     def scene_town(self, index: int) -> str | None:
         """The town of scene ``index`` (None for synthetic suites)."""
@@ -80,7 +94,7 @@ class SuiteSpec:
         return f"{self.name}-{index:05d}-{self.scene_type(index).value}"
 
 
-ALL_TYPES = tuple(ScenarioType)
+ALL_TYPES = DRIVING_TYPES  # every driving type; walking suites list their own
 TOWN_TYPES = (
     _T.FOLLOWING,
     _T.LANE_CHANGE,
@@ -148,6 +162,36 @@ SUITES: dict[str, SuiteSpec] = {
             protocol="one-stage",
             towns=TEST_TOWNS,
         ),
+        SuiteSpec(
+            "citywalk-mini",
+            30,
+            8,
+            WALKING_TYPES,
+            "30 walks on town-mini's scenes (urban navigation, CityWalker-style); ships with the repository",
+            task="walk",
+            base_suite="town-mini",
+            base_scenes=24,
+        ),
+        SuiteSpec(
+            "citywalk-train",
+            600,
+            9,
+            WALKING_TYPES,
+            "walking training scenes on town-train's first 300 scenes (generate those first: --num 300)",
+            task="walk",
+            base_suite="town-train",
+            base_scenes=300,
+        ),
+        SuiteSpec(
+            "citywalk-test",
+            200,
+            10,
+            WALKING_TYPES,
+            "walking test scenes on town-test's first 100 scenes: towns citywalk-train never sees",
+            task="walk",
+            base_suite="town-test",
+            base_scenes=100,
+        ),
     )
 }
 
@@ -212,20 +256,35 @@ class SceneRecord:
     rejected: tuple[tuple[int, tuple[str, ...]], ...]
 
 
-def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
+def _attempt(spec: SuiteSpec, index: int, attempt: int, seed: int) -> tuple[Scenario, str]:
+    """One attempt at scene ``index``: the scenario and its tag, or SceneRejected / WalkRejected."""
     # Imported here: the generator pulls in highway-env (over a second), and listing or loading
     # suites (`metis-eval scenarios list`, every scoring run) never generates.
-    from scenarios.generation.generate import SceneRejected, generate_scene
+    from scenarios.generation.generate import generate_scene
+
+    if spec.task == "walk":
+        from scenarios.walking.scenes import generate_walk_scene
+
+        base_suite = load_suite(spec.base_suite)
+        base_id = base_suite.scene_ids[spec.base_index(index, attempt)]
+        scenario = generate_walk_scene(spec.scene_type(index), seed, spec.scene_id(index), base_suite.load(base_id))
+        return scenario, f"on {base_id}"
+    made = generate_scene(spec.scene_type(index), seed, spec.scene_id(index), town=spec.scene_town(index))
+    return made.scenario, made.tag
+
+
+def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
+    from scenarios.generation.generate import SceneRejected
+    from scenarios.walking.scenes import WalkRejected
 
     rejected = []
     for attempt in range(MAX_ATTEMPTS):
         seed = spec.scene_seed(index, attempt)
         try:
-            made = generate_scene(spec.scene_type(index), seed, spec.scene_id(index), town=spec.scene_town(index))
-        except SceneRejected as err:
+            scenario, tag = _attempt(spec, index, attempt, seed)
+        except (SceneRejected, WalkRejected) as err:
             rejected.append((seed, tuple(err.problems)))
             continue
-        scenario = made.scenario
         path = write_scenario(scenario, out / "scenes" / f"{scenario.id}.mcap")
         data = path.read_bytes()
         return SceneRecord(
@@ -241,13 +300,33 @@ def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
             bytes=len(data),
             num_agents=scenario.tracks.num_agents,
             num_variants=len(scenario.variants),
-            tag=made.tag,
+            tag=tag,
             rejected=tuple(rejected),
         )
     raise RuntimeError(
         f"scene {spec.scene_id(index)}: every one of {MAX_ATTEMPTS} seeds failed its self-checks; "
         f"last: {rejected[-1][1]}"
     )
+
+
+def _check_base(spec: SuiteSpec) -> None:
+    """A walking suite's base suite must be there, with at least the scenes it draws on.
+
+    Raises:
+        FileNotFoundError: naming the command that makes the base.
+    """
+    command = f"metis-eval scenarios generate --suite {spec.base_suite} --num {spec.base_scenes}"
+    try:
+        base = load_suite(spec.base_suite)
+    except FileNotFoundError:
+        raise FileNotFoundError(
+            f"suite {spec.name} is made on {spec.base_suite}; generate it first: {command}"
+        ) from None
+    if len(base.scene_ids) < spec.base_scenes:
+        raise FileNotFoundError(
+            f"suite {spec.name} draws on the first {spec.base_scenes} scenes of {spec.base_suite}, "
+            f"which has {len(base.scene_ids)} at {base.root}; generate them: {command}"
+        )
 
 
 def _pin_threads() -> None:
@@ -274,6 +353,8 @@ def generate_suite(
     """
     spec = suite_spec(name)
     spec = dataclasses.replace(spec, num_scenes=num_scenes or spec.num_scenes, seed=spec.seed if seed is None else seed)
+    if spec.task == "walk":
+        _check_base(spec)
     root = Path(out) / name if out is not None else data_root() / name
     (root / "scenes").mkdir(parents=True, exist_ok=True)
     records: list[SceneRecord] = []

@@ -88,6 +88,18 @@ class ScenarioType(enum.StrEnum):
     RIGHT_TURN = "right_turn"
     CROSSING = "crossing"
     ROUNDABOUT = "roundabout"
+    # Urban navigation (CityWalker-style): the ego is a person walking to a target.
+    WALK_ALONG = "walk_along"
+    WALK_TURN = "walk_turn"
+    WALK_CROSSING = "walk_crossing"
+    WALK_DETOUR = "walk_detour"
+    WALK_CROWD = "walk_crowd"
+
+
+WALKING_TYPES: tuple[ScenarioType, ...] = tuple(t for t in ScenarioType if t.value.startswith("walk_"))
+"""The urban-navigation scene types; a scene of one carries a :class:`~scenarios.scenario.WalkTask`."""
+DRIVING_TYPES: tuple[ScenarioType, ...] = tuple(t for t in ScenarioType if t not in WALKING_TYPES)
+"""The driving scene types, in declaration order (the synthetic suites cycle over them)."""
 
 
 class StateIndex(enum.IntEnum):

@@ -26,10 +26,10 @@ def pytest_collection_modifyitems(config, items):
 def generated_scenes():
     """One generated scene per scenario type (seeded), built once per test session."""
     from scenarios.generation.generate import SceneRejected, generate_scene
-    from scenarios.types import ScenarioType
+    from scenarios.types import DRIVING_TYPES
 
     scenes = {}
-    for scene_type in ScenarioType:
+    for scene_type in DRIVING_TYPES:
         for seed in range(40):
             try:
                 scenes[scene_type] = generate_scene(scene_type, 7000 + seed, f"test-{scene_type.value}").scenario

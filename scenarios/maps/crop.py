@@ -23,8 +23,12 @@ MARGIN = 50.0  # m around the region whose roadblocks a scene keeps
 SIMPLIFY = 0.05  # m: Douglas-Peucker tolerance on clipped area, walkway outlines (smaller files)
 
 
-def crop(town: TownMap, region, margin: float = MARGIN) -> RoadMap:
-    """The validated map of the roadblocks within ``margin`` m of ``region`` (a shapely geometry)."""
+def crop(town: TownMap | RoadMap, region, margin: float = MARGIN) -> RoadMap:
+    """The validated map of the roadblocks within ``margin`` m of ``region`` (a shapely geometry).
+
+    ``town`` may also be a scene's map, cropped again (a walking scene keeps the part of its
+    base's map around the walk).
+    """
     zone = region.buffer(margin, quad_segs=4)
     touched = {lane.roadblock_id for lane in town.lanes if zone.intersects(shapely.LineString(lane.centerline))}
     lanes = [lane for lane in town.lanes if lane.roadblock_id in touched]

@@ -11,13 +11,13 @@ from scenarios.generation import checks
 from scenarios.generation.generate import SceneRejected, generate_scene
 from scenarios.mcap_io import write_scenario
 from scenarios.scenario import INSTRUCTIONS
-from scenarios.types import Command, ScenarioType, SceneKind
+from scenarios.types import DRIVING_TYPES, Command, ScenarioType, SceneKind
 
 FAMILIES = {"straight_highway", "curved_highway", "merge", "intersection", "t_junction", "roundabout"}
 
 
 def test_every_type_generates_and_passes_self_checks(generated_scenes):
-    assert set(generated_scenes) == set(ScenarioType)
+    assert set(generated_scenes) == set(DRIVING_TYPES)
     for scene_type, scene in generated_scenes.items():
         assert checks.self_check(scene) == [], scene_type
         assert scene.scenario_type is scene_type

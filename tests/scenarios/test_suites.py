@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from scenarios import suites
-from scenarios.types import ScenarioType
+from scenarios.types import DRIVING_TYPES
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def mini():
 
 def test_mini_ships_with_every_type(mini):
     types = {row["type"] for row in mini.manifest["scenes"]}
-    assert types == {t.value for t in ScenarioType}
+    assert types == {t.value for t in DRIVING_TYPES}
     assert 20 <= len(mini.scene_ids) <= 30
     assert mini.root == suites.SHIPPED_ROOT / "mini"
 
@@ -80,7 +80,7 @@ def test_cli_lists_mini_as_json():
     assert result.returncode == 0, result.stderr
     rows = json.loads(result.stdout)
     assert len(rows) >= 20 and all({"id", "type"} <= set(row) for row in rows)
-    assert {row["type"] for row in rows} == {t.value for t in ScenarioType}
+    assert {row["type"] for row in rows} == {t.value for t in DRIVING_TYPES}
 
 
 def test_cli_show_writes_a_png(tmp_path, mini):
