@@ -25,15 +25,15 @@ import math
 
 import numpy as np
 
-CATEGORIES: tuple[str, ...] = ("turn", "crossing", "detour", "proximity", "crowd", "other")
-"""The six scenario categories, in the column order of the Metis paper's CityWalker table."""
+from scenarios.walking.samples import CATEGORIES  # the paper's column order; defined where samples get them
 
 MAOE_MIN_DISTANCE_M = 1.0
 """A sample counts toward MAOE only when its last ground-truth waypoint is farther than this."""
 
 COSINE_EPS = 1e-8
-"""Floor on the product of the norms in the cosine, as torch's ``cosine_similarity``: a zero
-vector has cosine 0 with anything, so its angle is 90 degrees."""
+"""Floor on each vector's norm in the cosine, as torch's ``cosine_similarity`` (2.x): a zero
+vector has cosine 0 with anything, so its angle is 90 degrees, even against another zero vector
+(a walker standing still, predicted to stand still, is 90 degrees off at that step)."""
 
 
 def _checked_waypoints(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -61,8 +61,10 @@ def step_angles(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(N, H) degrees: the angle between each predicted and ground-truth waypoint vector."""
     predicted, truth = _checked_waypoints(predicted, truth)
     dot = (predicted * truth).sum(axis=-1)
-    norms = np.linalg.norm(predicted, axis=-1) * np.linalg.norm(truth, axis=-1)
-    cosine = dot / np.maximum(norms, COSINE_EPS)
+    norms = np.maximum(np.linalg.norm(predicted, axis=-1), COSINE_EPS) * np.maximum(
+        np.linalg.norm(truth, axis=-1), COSINE_EPS
+    )
+    cosine = dot / norms
     return np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
 
 

@@ -17,9 +17,9 @@ import dataclasses
 import numpy as np
 import shapely
 
+from scenarios.walking.samples import ARRIVAL_RADIUS_M  # one arrival radius for samples and scores
+
 WALKER_RADIUS_M = 0.3
-ARRIVAL_RADIUS_M = 2.0
-"""CityWalker-style arrival: within this distance of the target."""
 
 
 def _positions(positions: np.ndarray) -> np.ndarray:

@@ -174,13 +174,13 @@ SUITES: dict[str, SuiteSpec] = {
         ),
         SuiteSpec(
             "citywalk-train",
-            600,
+            400,
             9,
             WALKING_TYPES,
-            "walking training scenes on town-train's first 300 scenes (generate those first: --num 300)",
+            "walking training scenes on town-train's first 200 scenes (generate those first: --num 200)",
             task="walk",
             base_suite="town-train",
-            base_scenes=300,
+            base_scenes=200,
         ),
         SuiteSpec(
             "citywalk-test",

@@ -106,6 +106,11 @@ def score(
 ) -> None:
     """Score an agent on every scene of a suite; rerun the same command to resume."""
     from metis_eval.runs.config import default_run_dir
+    from metis_eval.walking.run import is_walking_suite
+
+    if is_walking_suite(suite):
+        _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format)
+        return
 
     config, execution = _configs(
         {
@@ -139,6 +144,34 @@ def score(
 
     console.print(Text(after_run(run_dir)))  # stderr: the rows are safe, a failed page is one line
     report(result, config, format, f"{agent} on {suite} ({config.label})")
+
+
+def _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format) -> None:
+    """A walking suite: CityWalker's open loop (``pseudo``) or closed-loop walks; one table, one JSON file.
+
+    Raises:
+        typer.Exit: Always: 0, or 1 with one line when the agent or mode cannot walk this suite.
+    """
+    import json
+
+    from agents.registry import make_agent
+    from metis_eval.recording.recorder import safe_name
+    from metis_eval.walking.run import score_markdown, score_walking, walk_mode, write_score
+
+    try:
+        mode = walk_mode(mode)
+        walker = make_agent(agent, **dict(_agent_options(agent, agent_option)))
+        score = score_walking(walker, suite, mode, root=root, num_scenes=num_scenes)
+    except (ValueError, KeyError, FileNotFoundError) as err:
+        fail(str(err))
+    run_dir = out or Path("runs") / safe_name(f"{Path(agent).stem}-{suite}-{mode}")
+    path = write_score(score, run_dir)
+    if format == "json":
+        typer.echo(json.dumps(json.loads(path.read_text()), indent=1))
+    else:
+        typer.echo(score_markdown(score))
+        console.print(Text(f"wrote {path}"))
+    raise typer.Exit(0)
 
 
 def _configs(config: dict[str, Any], execution: dict[str, Any]) -> tuple[ScoreConfig, Execution]:

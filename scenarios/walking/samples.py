@@ -106,7 +106,7 @@ def _people(scenario: Scenario, step: int) -> np.ndarray:
     return np.stack([tracks.x[rows, step], tracks.y[rows, step]], axis=-1)
 
 
-def _blockers(scenario: Scenario, step: int) -> shapely.Geometry:
+def blockers(scenario: Scenario, step: int) -> shapely.Geometry:
     """Static obstacles and people standing still at ``step``, as one geometry."""
     tracks = scenario.tracks
     live = tracks.valid[:, step]
@@ -152,9 +152,7 @@ def _detour(scenario: Scenario, step: int, waypoints: np.ndarray, target: np.nda
     position, heading = scenario.ego.states[step, :2], scenario.ego.states[step, 2]
     rotation = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
     ahead = position + rotation @ (target * min(1.0, DETOUR_LOOKAHEAD_M / distance))
-    blockers = _blockers(scenario, step)
-    return (
-        bool(shapely.LineString([position, ahead]).distance(blockers) < DETOUR_CLEARANCE_M)
-        if not blockers.is_empty
-        else False
-    )
+    blocking = blockers(scenario, step)
+    if blocking.is_empty:
+        return False
+    return bool(shapely.LineString([position, ahead]).distance(blocking) < DETOUR_CLEARANCE_M)

@@ -2,8 +2,10 @@
 
 A walking scene is made on a *base* scene of a town suite (its map crop, logged vehicles and
 lights; the base's driving ego becomes one more vehicle). On it the recipe picks a start on
-the walkable area near the base's junction and a target 11-15 m away along the walkable area,
-shaped by the scene type:
+the walkable area near the base's traffic and a goal 11-15 m away along the walkable area,
+shaped by the scene type, and the expert walks toward it. The scene's *target* is where the
+expert is at the log's last step: reachable in the time the log lasts by construction, as a
+CityWalker target is a point the teleoperated robot did reach. The types:
 
 - ``walk_along``: a nearly straight walk on one sidewalk (the path bends less than 15 degrees).
 - ``walk_turn``: around a junction's corner (the path turns more than 45 degrees), over a
@@ -96,7 +98,10 @@ def ground(base: Scenario) -> Ground:
 
 
 def _vehicles(base: Scenario) -> sim.VehicleBoxes:
-    """The base's vehicles and its driving ego (as a box about its centre), (T, M, 5)."""
+    """The base's vehicles and its driving ego (as a box about its centre), (T, M, 5).
+
+    A walking scene's own ego is the walker, no vehicle: its vehicles are its tracks alone.
+    """
     tracks = base.tracks
     rows = np.flatnonzero(tracks.agent_type != AgentType.PEDESTRIAN)
     boxes = np.stack(
@@ -105,6 +110,8 @@ def _vehicles(base: Scenario) -> sim.VehicleBoxes:
         axis=-1,
     ).transpose(1, 0, 2)
     velocity = np.stack([tracks.vx[rows], tracks.vy[rows]], axis=-1).transpose(1, 0, 2)
+    if base.walk is not None:
+        return sim.VehicleBoxes(boxes, tracks.valid[rows].T, velocity)
     ego_box, ego_velocity = _ego_vehicle(base)
     return sim.VehicleBoxes(
         np.concatenate([boxes, ego_box[:, None]], axis=1),
@@ -341,6 +348,17 @@ def _crowd(plan: Plan, ground: Ground, scene_type: ScenarioType, rng) -> tuple[s
     return tuple(crowd)
 
 
+def blockers_at(scenario: Scenario, step: int) -> list[shapely.Geometry]:
+    """Static obstacles and people standing still at ``step``: what a planner walks around."""
+    return list(shapely.get_parts(smp.blockers(scenario, step)))
+
+
+def red_kerb_ahead(where: Ground, path: np.ndarray, step: int, distance: float = sim.CROSSWALK_STOP_M) -> bool:
+    """The path steps onto a crosswalk within ``distance`` metres that is red at ``step``."""
+    spans = sim.crosswalk_spans(path, where.crosswalks)
+    return any(0.0 < entry <= distance and where.red[step, k] for k, (entry, _) in enumerate(spans))
+
+
 # ---- assembly and self-checks ------------------------------------------------------------
 
 
@@ -499,13 +517,13 @@ def assemble(
         current_index=base.current_index,
         seed=int(seed),
         generator_version=GENERATOR_VERSION,
-        walk=WalkTask(target=plan.target),
+        walk=WalkTask(target=np.round(log.expert[-1], LOG_DECIMALS)),
     )
     scenario.validate()
     return scenario
 
 
-MIN_WALK_M = 3.0
+MIN_WALK_M = 6.0
 
 
 def _overlaps_people(scenario: Scenario) -> list[str]:

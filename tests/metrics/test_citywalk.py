@@ -31,9 +31,16 @@ def test_angles_are_between_vectors_from_the_origin():
     assert maoe(predicted, truth) == pytest.approx([180.0])
 
 
-def test_a_zero_prediction_is_ninety_degrees_off_like_torch_cosine_similarity():
+def test_zero_vectors_are_ninety_degrees_off_like_torch_cosine_similarity():
+    torch = pytest.importorskip("torch")
     truth = _straight(5.0)[None]
     assert step_angles(np.zeros_like(truth), truth)[0] == pytest.approx([90.0] * 5)
+    assert step_angles(np.zeros_like(truth), np.zeros_like(truth))[0] == pytest.approx([90.0] * 5)
+    tiny = np.array([[[1e-5, 0.0], [1e-9, 0.0], [3.0, 4.0], [0.0, 0.0], [-1.0, 1e-3]]])
+    other = np.array([[[1e-5, 0.0], [1.0, 0.0], [4.0, 3.0], [1.0, 1.0], [1.0, 0.0]]])
+    cosine = torch.nn.functional.cosine_similarity(torch.tensor(tiny), torch.tensor(other), dim=-1)
+    expected = np.degrees(np.arccos(np.clip(cosine.numpy(), -1.0, 1.0)))
+    assert step_angles(tiny, other)[0] == pytest.approx(expected[0])  # each norm floored on its own
 
 
 def test_maoe_counts_only_samples_whose_last_truth_is_beyond_one_metre():

@@ -1,0 +1,187 @@
+"""Scoring a walker: CityWalker's open loop on every sample, and walking in closed loop.
+
+Open loop (``mode="open-loop"``, CityWalker's protocol): at every sample of a scene the agent
+sees the logged walker's view and answers 5 waypoints; they are compared with the log's.
+
+Closed loop (beyond CityWalker): the agent walks from the scene's current step to its last. It
+replans every ``REPLAN_STEPS``; between replans the walker follows the plan's waypoints as a
+person does (at most ``MAX_SPEED_MPS``, ``MAX_ACCEL_MPS2``), in the logged world (people and
+vehicles replay their log; they do not react). The walk is judged by
+:func:`metrics.walking.walk_outcome`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from agents.walking import WalkPlan
+from metis_eval.walking.observe import observe, walker_camera
+from metrics.citywalk import WaypointSamples, evaluate_waypoints
+from metrics.walking import WalkOutcome, WalkWorld, walk_outcome
+from scenarios.scenario import Scenario
+from scenarios.types import SIM_DT, AgentType
+from scenarios.walking import samples as smp
+from scenarios.walking import walkable as wk
+
+REPLAN_STEPS = 5
+MAX_SPEED_MPS = 2.0
+MAX_ACCEL_MPS2 = 3.0
+
+
+@dataclasses.dataclass(frozen=True)
+class OpenLoopScene:
+    """One scene's samples and the agent's answers.
+
+    Attributes:
+        scene_id: The scene.
+        steps: (S,) the sample steps.
+        predicted: (S, 5, 2) the agent's waypoints; truth (S, 5, 2) the log's.
+        predicted_arrived, true_arrived: (S,) bool.
+        categories: (S, 6) bool.
+    """
+
+    scene_id: str
+    steps: np.ndarray
+    predicted: np.ndarray
+    truth: np.ndarray
+    predicted_arrived: np.ndarray
+    true_arrived: np.ndarray
+    categories: np.ndarray
+
+
+def open_loop_scene(agent, scenario: Scenario) -> OpenLoopScene:
+    """Ask the agent at every sample of ``scenario``."""
+    samples = smp.walk_samples(scenario)
+    camera = walker_camera(scenario) if "camera" in agent.sensors else None
+    privileged = "privileged" in agent.sensors
+    states = scenario.ego.states
+    observations = [
+        observe(scenario, s.step, states[s.step], states[: s.step + 1, :2], camera, privileged) for s in samples
+    ]
+    agent.reset({"scene_id": scenario.id, "mode": "open-loop"})
+    plans = agent.act_batch(observations)
+    for plan in plans:
+        plan.validate(agent.name)
+    return OpenLoopScene(
+        scene_id=scenario.id,
+        steps=np.array([s.step for s in samples]),
+        predicted=np.array([p.waypoints for p in plans], dtype=np.float64),
+        truth=np.array([s.waypoints for s in samples]),
+        predicted_arrived=np.array([p.arrived for p in plans], dtype=bool),
+        true_arrived=np.array([s.arrived for s in samples], dtype=bool),
+        categories=np.array([s.categories for s in samples], dtype=bool),
+    )
+
+
+def pooled(scenes: list[OpenLoopScene]) -> WaypointSamples:
+    """Every scene's samples as one set for :func:`metrics.citywalk.aggregate`."""
+    return evaluate_waypoints(
+        np.concatenate([s.predicted for s in scenes]),
+        np.concatenate([s.truth for s in scenes]),
+        np.concatenate([s.categories for s in scenes]),
+        np.concatenate([s.predicted_arrived for s in scenes]),
+        np.concatenate([s.true_arrived for s in scenes]),
+    )
+
+
+# ---- closed loop ---------------------------------------------------------------------------
+
+
+def walk_world(scenario: Scenario) -> WalkWorld:
+    """What a walk on ``scenario`` is judged against, over its steps."""
+    tracks = scenario.tracks
+    people = np.flatnonzero(tracks.agent_type == AgentType.PEDESTRIAN)
+    vehicles = np.flatnonzero((tracks.agent_type == AgentType.VEHICLE) | (tracks.agent_type == AgentType.BICYCLE))
+    static = np.flatnonzero(tracks.agent_type == AgentType.STATIC)
+    states = {int(g): scenario.lights.states[i] for i, g in enumerate(scenario.lights.group_ids)}
+
+    def boxes(rows: np.ndarray) -> np.ndarray:
+        sizes = [np.broadcast_to(v[rows, None], tracks.x[rows].shape) for v in (tracks.length, tracks.width)]
+        return np.stack([tracks.x[rows], tracks.y[rows], tracks.heading[rows], *sizes], axis=-1).transpose(1, 0, 2)
+
+    first = scenario.current_index
+    return WalkWorld(
+        target=scenario.walk.target,
+        people=np.stack([tracks.x[people], tracks.y[people]], axis=-1).transpose(1, 0, 2),
+        people_radii=tracks.length[people] / 2.0,
+        people_valid=tracks.valid[people].T,
+        vehicles=boxes(vehicles),
+        vehicles_valid=tracks.valid[vehicles].T,
+        obstacles=boxes(static)[first] if static.size else np.zeros((0, 5)),
+        walkable=wk.walkable_area(scenario.roadmap),
+        crosswalks=wk.crosswalk_polygons(scenario.roadmap),
+        crosswalk_red=wk.pedestrian_red(scenario.roadmap, states, scenario.num_steps),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopWalk:
+    """A walked scene: the positions from the current step on and how it went."""
+
+    scene_id: str
+    positions: np.ndarray  # (T', 2), from current_index to the last step
+    outcome: WalkOutcome
+
+
+def _follow(position: np.ndarray, velocity: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step toward ``goal`` with a person's speed and acceleration limits."""
+    wanted = (goal - position) / SIM_DT
+    speed = np.linalg.norm(wanted)
+    if speed > MAX_SPEED_MPS:
+        wanted *= MAX_SPEED_MPS / speed
+    change = wanted - velocity
+    size = np.linalg.norm(change)
+    if size > MAX_ACCEL_MPS2 * SIM_DT:
+        change *= MAX_ACCEL_MPS2 * SIM_DT / size
+    velocity = velocity + change
+    return position + velocity * SIM_DT, velocity
+
+
+def _plan_points(plan: WalkPlan, pose: np.ndarray) -> np.ndarray:
+    """(6, 2) world points of the plan at t = 0..5 s (the walker's position first)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    world = pose[:2] + plan.waypoints @ np.array([[c, s], [-s, c]])
+    return np.vstack([pose[None, :2], world])
+
+
+def closed_loop_scene(agent, scenario: Scenario) -> ClosedLoopWalk:
+    """Walk ``scenario`` with ``agent`` from its current step to its end."""
+    camera = walker_camera(scenario) if "camera" in agent.sensors else None
+    privileged = "privileged" in agent.sensors
+    agent.reset({"scene_id": scenario.id, "mode": "closed-loop"})
+    start = scenario.current_index
+    past = [p for p in scenario.ego.states[: start + 1, :2]]
+    pose = scenario.ego.states[start].copy()
+    velocity = scenario.ego.states[start, :2] - scenario.ego.states[start - 1, :2]
+    velocity = velocity / SIM_DT
+    times = np.arange(smp.NUM_WAYPOINTS + 1) * smp.WAYPOINT_STEPS * SIM_DT
+    points = None
+    for step in range(start, scenario.num_steps - 1):
+        if (step - start) % REPLAN_STEPS == 0:
+            plan = agent.act(observe(scenario, step, pose, np.array(past), camera, privileged))
+            plan.validate(agent.name)
+            points, planned_at = _plan_points(plan, pose), step
+        tau = (step + 1 - planned_at) * SIM_DT
+        goal = np.array([np.interp(tau, times, points[:, 0]), np.interp(tau, times, points[:, 1])])
+        position, velocity = _follow(pose[:2], velocity, goal)
+        if np.linalg.norm(velocity) > 0.05:
+            pose[2] = float(np.arctan2(velocity[1], velocity[0]))
+        pose[:2] = position
+        past.append(position.copy())
+    positions = np.array(past[start:])
+    world = _window(walk_world(scenario), start)
+    return ClosedLoopWalk(scenario.id, positions, walk_outcome(positions, world))
+
+
+def _window(world: WalkWorld, start: int) -> WalkWorld:
+    """The world from step ``start`` on (the walk's first position is the current step's)."""
+    return dataclasses.replace(
+        world,
+        people=world.people[start:],
+        people_valid=world.people_valid[start:],
+        vehicles=world.vehicles[start:],
+        vehicles_valid=world.vehicles_valid[start:],
+        crosswalk_red=world.crosswalk_red[start:],
+    )
