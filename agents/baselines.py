@@ -16,3 +16,4 @@ AGENTS.register("walking_expert", WalkingExpertAgent)
 AGENTS.register("walking_planner", WalkingPlannerAgent)
 # By name, imported on first use: the registry (and every CLI command) must not pay for torch.
 AGENTS.register("metis", "agents.metis.agent:MetisAgent")
+AGENTS.register("metis_walk", "agents.metis.walker:MetisWalkAgent")

@@ -166,7 +166,8 @@ def load_checkpoint(
     source = str(directory / CONFIG)
     try:
         config = MetisConfig.from_dict(document["model"], source=f"{source}: model")
-        stats = NormStats.from_dict(document["normalization"], source, config.latent_channels)
+        action_shape = (config.num_waypoints, config.action_channels)
+        stats = NormStats.from_dict(document["normalization"], source, config.latent_channels, action_shape)
     except ValueError as err:
         raise CheckpointError(str(err)) from err
     weights = directory / WEIGHTS

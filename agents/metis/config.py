@@ -16,6 +16,16 @@ from typing import Any
 MASKS = ("asymmetric", "joint", "isolated")
 """Attention mask variants (METIS_MODEL.md 1.2): they differ only in the A->F and F->A blocks."""
 
+TASKS = ("drive", "walk")
+"""What the action expert predicts: ``drive``, 8 poses (x, y, heading) 0.5 s apart (NAVSIM);
+``walk``, CityWalker's 5 waypoints (x, y) 1 s apart, conditioned on the target."""
+
+ACTION_SHAPES = {"drive": (8, 3), "walk": (5, 2)}
+"""(num_waypoints, action_channels) of each task: the rest of the model is the same code."""
+
+WALK_OVERRIDES = {"task": "walk", "num_waypoints": 5, "action_channels": 2}
+"""What turns a driving preset into its walking twin (the same experts, a 5 x 2 action head)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class MetisConfig:
@@ -53,6 +63,9 @@ class MetisConfig:
         wan_sign: The network predicts Wan's ``noise - data`` (the velocity is its negative).
         video_loss_weight: lambda in L = L_action + lambda * L_video.
         rope_theta: RoPE base.
+        task: ``drive`` or ``walk`` (see ``TASKS``); fixes the action shape and what the 8 ego
+            inputs mean (driving: command one-hot, velocity, acceleration; walking: the target's
+            bearing and distance, velocity, the target in the walker's frame).
     """
 
     preset: str = "tiny"
@@ -86,6 +99,7 @@ class MetisConfig:
     wan_sign: bool = True
     video_loss_weight: float = 1.0
     rope_theta: float = 10000.0
+    task: str = "drive"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "codec_channels", tuple(int(c) for c in self.codec_channels))
@@ -98,6 +112,13 @@ class MetisConfig:
         Raises:
             ValueError: Naming the field, what was expected and what was found.
         """
+        if self.task not in TASKS:
+            raise ValueError(f"MetisConfig.task: expected one of {TASKS}, found {self.task!r}")
+        if (self.num_waypoints, self.action_channels) != ACTION_SHAPES[self.task]:
+            raise ValueError(
+                f"MetisConfig.num_waypoints, action_channels: task {self.task!r} expects "
+                f"{ACTION_SHAPES[self.task]}, found {(self.num_waypoints, self.action_channels)}"
+            )
         if self.mask not in MASKS:
             raise ValueError(f"MetisConfig.mask: expected one of {MASKS}, found {self.mask!r}")
         if self.text_encoder not in ("builtin", "t5"):
@@ -160,11 +181,16 @@ class MetisConfig:
         return (self.latent_frames - 1) * self.tokens_per_frame
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (lists for tuples)."""
+        """A JSON-ready dict (lists for tuples).
+
+        ``task`` is left out when it is ``drive``: driving checkpoints and run configs written
+        before walking existed keep their bytes and hashes.
+        """
         return {
             f.name: list(v) if isinstance(v, tuple) else v
             for f in dataclasses.fields(self)
             for v in [getattr(self, f.name)]
+            if not (f.name == "task" and v == "drive")
         }
 
     @classmethod
@@ -235,6 +261,7 @@ def training_config(
     video_loss_weight: float = 1.0,
     image_size: int | None = None,
     action_dim: int | None = None,
+    task: str = "drive",
 ) -> MetisConfig:
     """A preset with the factors ``metis-eval train`` (and the ablation) set on it.
 
@@ -244,6 +271,7 @@ def training_config(
         video_loss_weight: lambda (0: no co-training with video).
         image_size: Square model input in px (None: the preset's).
         action_dim: Action-expert width; its FFN is 4x, as in both presets (None: the preset's).
+        task: ``drive`` or ``walk`` (the walking twin: ``WALK_OVERRIDES``).
 
     Raises:
         KeyError: Unknown preset, with close matches.
@@ -254,4 +282,8 @@ def training_config(
         overrides |= {"image_height": image_size, "image_width": image_size}
     if action_dim is not None:
         overrides |= {"action_dim": action_dim, "action_ffn": 4 * action_dim}
+    if task == "walk":
+        overrides |= WALK_OVERRIDES
+    elif task != "drive":
+        raise ValueError(f"MetisConfig.task: expected one of {TASKS}, found {task!r}")
     return preset(name, **overrides)

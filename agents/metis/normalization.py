@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from scenarios.walking.samples import ARRIVAL_RADIUS_M
+
 NUM_COMMANDS = 4
 
 
@@ -22,10 +24,12 @@ class NormStats:
     """Training-set statistics.
 
     Attributes:
-        ego_mean: (4,) mean of (vx, vy, ax, ay) in m/s and m/s^2.
+        ego_mean: (4,) mean of (vx, vy, ax, ay) in m/s and m/s^2 (driving), or of (vx, vy,
+            target x, target y) in m/s and m (walking, the target in the walker's frame).
         ego_std: (4,) their standard deviations.
-        action_mean: (8, 3) mean of the target poses (x m, y m, heading rad) per waypoint.
-        action_std: (8, 3) their standard deviations.
+        action_mean: (8, 3) mean of the target poses (x m, y m, heading rad) per waypoint
+            (driving), or (5, 2) of the waypoints (x m, y m) (walking).
+        action_std: Their standard deviations, the same shape.
         latent_mean: (C_lat,) per-channel mean of the codec latents.
         latent_std: (C_lat,) per-channel standard deviation.
     """
@@ -49,13 +53,16 @@ class NormStats:
         return {f.name: np.asarray(getattr(self, f.name), dtype=np.float64).tolist() for f in dataclasses.fields(self)}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str, latent_channels: int) -> NormStats:
-        """Parse and check shapes.
+    def from_dict(
+        cls, data: dict[str, Any], source: str, latent_channels: int, action_shape: tuple[int, int] = (8, 3)
+    ) -> NormStats:
+        """Parse and check shapes (``action_shape``: the config's (num_waypoints, action_channels)).
 
         Raises:
             ValueError: Naming ``source``, the field, the expected and the found shape.
         """
-        shapes = {**cls.SHAPES, "latent_mean": (latent_channels,), "latent_std": (latent_channels,)}
+        actions = {"action_mean": tuple(action_shape), "action_std": tuple(action_shape)}
+        shapes = {**cls.SHAPES, **actions, "latent_mean": (latent_channels,), "latent_std": (latent_channels,)}
         values = {}
         for name, shape in shapes.items():
             if name not in data:
@@ -133,13 +140,42 @@ def ego_vector(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarr
     return np.concatenate([onehot, motion], axis=-1)
 
 
+WALK_DISTANCE_SCALE_M = 20.0
+"""Walking: the target's distance enters as min(d, 20 m) / 20 m."""
+
+
+def walk_vector(velocity: np.ndarray, target: np.ndarray, stats: NormStats) -> np.ndarray:
+    """(B, 8) model ego input of a walker.
+
+    The target's bearing (cos, sin), its clipped distance, a "within the arrival radius" flag,
+    then the z-scored velocity (2) and target (2), both in the walker's frame.
+
+    The bearing and distance let the network steer by the target even far outside the training
+    set's spread of target positions, where z-scores alone would be extrapolated.
+    """
+    target = np.asarray(target, dtype=np.float64)
+    distance = np.linalg.norm(target, axis=-1)
+    bearing = np.arctan2(target[..., 1], target[..., 0])
+    head = np.stack(
+        [
+            np.cos(bearing),
+            np.sin(bearing),
+            np.minimum(distance, WALK_DISTANCE_SCALE_M) / WALK_DISTANCE_SCALE_M,
+            (distance <= ARRIVAL_RADIUS_M).astype(np.float64),
+        ],
+        axis=-1,
+    )
+    motion = (np.concatenate([velocity, target], axis=-1) - stats.ego_mean) / stats.ego_std
+    return np.concatenate([head, motion], axis=-1)
+
+
 def normalize_actions(poses: np.ndarray, stats: NormStats) -> np.ndarray:
-    """(B, 8, 3) poses -> z-scores."""
+    """(B, 8, 3) poses (or (B, 5, 2) waypoints) -> z-scores."""
     return (np.asarray(poses, dtype=np.float64) - stats.action_mean) / stats.action_std
 
 
 def denormalize_actions(actions: np.ndarray, stats: NormStats) -> np.ndarray:
-    """(B, 8, 3) z-scores -> poses (x, y, heading) in the ego frame."""
+    """(B, 8, 3) z-scores -> poses (x, y, heading) in the ego frame (or (B, 5, 2) waypoints)."""
     return np.asarray(actions, dtype=np.float64) * stats.action_std + stats.action_mean
 
 

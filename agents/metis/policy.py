@@ -35,6 +35,7 @@ from agents.metis.normalization import (
     normalize_latents,
     resize_frames,
     tensor_to_frames,
+    walk_vector,
 )
 from agents.metis.sampling import sample_actions, sample_with_video
 from agents.metis.text import BuiltinTextEncoder
@@ -45,7 +46,8 @@ class PlanOutput:
     """Sampled plans.
 
     Attributes:
-        poses: (B, N, 8, 3) float64 plans (x, y, heading) in each observation's ego frame.
+        poses: (B, N, 8, 3) float64 plans (x, y, heading) in each observation's ego frame
+            ((B, N, 5, 2) waypoints for a walking model).
         future: (B * N, C_lat, T' - 1, h', w') normalised predicted future latents, or None
             (action-only inference never creates them).
     """
@@ -86,7 +88,8 @@ class MetisPolicy:
         """A freshly initialised policy (identity statistics unless given)."""
         torch.manual_seed(seed)
         c = config.latent_channels
-        stats = stats or NormStats(np.zeros(4), np.ones(4), np.zeros((8, 3)), np.ones((8, 3)), np.zeros(c), np.ones(c))
+        shape = (config.num_waypoints, config.action_channels)
+        stats = stats or NormStats(np.zeros(4), np.ones(4), np.zeros(shape), np.ones(shape), np.zeros(c), np.ones(c))
         return cls(config, MetisModel(config), CausalCodec(config), BuiltinTextEncoder(config, seed), stats)
 
     def eval(self) -> MetisPolicy:
@@ -157,6 +160,14 @@ class MetisPolicy:
     ) -> Tensor:
         """(B, L + 1, text_dim) context: instruction tokens plus the ego-state token."""
         ego = torch.as_tensor(ego_vector(velocity, acceleration, command, self.stats), dtype=self.dtype)
+        text = self.text(list(instructions)).to(self.device, self.dtype)
+        with autocast(self.device, self.compute_dtype):
+            return self.model.context(text, ego.to(self.device))
+
+    @torch.no_grad()
+    def walk_context(self, velocity: np.ndarray, target: np.ndarray, instructions: Sequence[str]) -> Tensor:
+        """(B, L + 1, text_dim) context of a walker: instruction tokens plus the target-and-motion token."""
+        ego = torch.as_tensor(walk_vector(velocity, target, self.stats), dtype=self.dtype)
         text = self.text(list(instructions)).to(self.device, self.dtype)
         with autocast(self.device, self.compute_dtype):
             return self.model.context(text, ego.to(self.device))

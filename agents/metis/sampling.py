@@ -103,7 +103,7 @@ def sample_with_video(
 
 
 def medoid(candidates: np.ndarray) -> int:
-    """Index of the (N, 8, 3) candidate with the smallest mean ADE to the others (ties: lowest)."""
+    """Index of the (N, 8, 3) (or (N, 5, 2)) candidate with the smallest mean ADE to the others (ties: lowest)."""
     xy = candidates[:, :, :2]
     distance = np.linalg.norm(xy[:, None] - xy[None], axis=-1).mean(axis=-1)
     return int(np.argmin(distance.sum(axis=1)))

@@ -43,11 +43,14 @@ from agents.metis.normalization import (
     frames_to_tensor,
     normalize_actions,
     normalize_latents,
+    walk_vector,
 )
 from agents.metis.policy import MetisPolicy
 from scenarios.scenario import instruction_for
 
 STATE_DIR = "train_state"
+WALK_INSTRUCTION = "walk to the target"
+"""The one instruction of every walking sample (the target itself is in the ego token)."""
 Progress = Callable[[str, int, int, dict[str, float]], None]
 """``on_progress(phase, step, total, metrics)``: phase is ``codec`` or ``model``."""
 
@@ -64,6 +67,9 @@ class TrainingData:
         acceleration: (N, 2) ego-frame acceleration in m/s^2.
         command: (N,) int64 driving commands.
         scene_ids: (N,) the scene each sample comes from.
+        target: (N, 2) float64 metres, the walking target in the walker's frame; None for driving.
+            A walking set's ``poses`` are (N, 5, 2) waypoints 1 s apart, its ``acceleration``
+            zeros and its ``command`` zeros (a walker has no route command).
     """
 
     frames: np.ndarray
@@ -72,6 +78,7 @@ class TrainingData:
     acceleration: np.ndarray
     command: np.ndarray
     scene_ids: np.ndarray
+    target: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -86,14 +93,20 @@ class TrainingData:
         clip = (n, 1 + config.num_future_frames, config.image_height, config.image_width, 3)
         expected = {
             "frames": (clip, np.uint8),
-            "poses": ((n, config.num_waypoints, 3), None),
+            "poses": ((n, config.num_waypoints, config.action_channels), None),
             "velocity": ((n, 2), None),
             "acceleration": ((n, 2), None),
             "command": ((n,), None),
             "scene_ids": ((n,), None),
         }
+        if config.task == "walk":
+            expected["target"] = ((n, 2), None)
+        elif self.target is not None:
+            raise ValueError(f"{source}: target: a driving model trains without walking targets")
         for name, (shape, dtype) in expected.items():
             value = getattr(self, name)
+            if value is None:
+                raise ValueError(f"{source}: {name}: expected shape {shape} for task {config.task!r}, found nothing")
             if value.shape != shape or (dtype is not None and value.dtype != dtype):
                 raise ValueError(f"{source}: {name}: expected shape {shape}, found {value.shape} {value.dtype}")
         if n == 0:
@@ -239,11 +252,15 @@ class _Batches:
         stats = policy.stats
         self.latents = normalize_latents(torch.from_numpy(latents), stats)
         self.actions = torch.from_numpy(normalize_actions(data.poses, stats).astype(np.float32))
-        ego = ego_vector(data.velocity, data.acceleration, data.command, stats)
+        if policy.config.task == "walk":
+            ego, instructions = walk_vector(data.velocity, data.target, stats), [WALK_INSTRUCTION]
+        else:
+            ego = ego_vector(data.velocity, data.acceleration, data.command, stats)
+            instructions = [instruction_for(c) for c in range(NUM_COMMANDS)]
         self.ego = torch.from_numpy(ego.astype(np.float32))
         self.command = torch.from_numpy(data.command.astype(np.int64))
         with torch.no_grad():
-            self.text = policy.text([instruction_for(c) for c in range(NUM_COMMANDS)]).float()
+            self.text = policy.text(instructions).float()
 
     def __call__(self, index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         idx = torch.from_numpy(index)
@@ -645,7 +662,9 @@ def _prepare(
     progress["codec_loss"] = train_codec(policy, data, options, on_progress, rt.device)
     dist_util.broadcast_module(policy.codec, rt.env, rt.device)  # rank 0's codec everywhere
     latents = encode_clips(policy, data.frames)
-    policy.stats = fit_stats(data.velocity, data.acceleration, data.poses, latents)
+    # a walker's second ego pair is its target (see NormStats)
+    second = data.target if policy.config.task == "walk" else data.acceleration
+    policy.stats = fit_stats(data.velocity, second, data.poses, latents)
     return latents, progress
 
 

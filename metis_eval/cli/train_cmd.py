@@ -79,8 +79,10 @@ def train(
 
     from agents.metis import distributed
     from agents.metis.train import TrainOptions, make_runtime
+    from metis_eval.walking.run import is_walking_suite
 
-    config = _config(preset, mask, video_loss_weight, image_size, action_dim)
+    task = "walk" if is_walking_suite(suite) else "drive"  # the suite knows its task
+    config = _config(preset, mask, video_loss_weight, image_size, action_dim, task)
     if threads:
         torch.set_num_threads(threads)
     try:
@@ -102,7 +104,14 @@ def train(
         distributed.shutdown(runtime.env)
 
 
-def _config(preset: str, mask: str, video_loss_weight: float, image_size: int | None, action_dim: int | None):
+def _config(
+    preset: str,
+    mask: str,
+    video_loss_weight: float,
+    image_size: int | None,
+    action_dim: int | None,
+    task: str = "drive",
+):
     """The preset's configuration with the CLI's overrides, or a clear CLI error naming the flag."""
     from agents.metis.config import MASKS, training_config
 
@@ -110,7 +119,12 @@ def _config(preset: str, mask: str, video_loss_weight: float, image_size: int | 
         fail(f"--mask {mask}: expected {one_of(MASKS)}")
     try:
         return training_config(
-            preset, mask=mask, video_loss_weight=video_loss_weight, image_size=image_size, action_dim=action_dim
+            preset,
+            mask=mask,
+            video_loss_weight=video_loss_weight,
+            image_size=image_size,
+            action_dim=action_dim,
+            task=task,
         )
     except KeyError as err:
         fail(f"--preset {preset}: {message_of(err)}")
@@ -135,12 +149,15 @@ def _train_in_job(ctx, data_args, config, options, out, resume, runtime) -> None
     """
     from agents.metis.train import train as run_training
     from metis_eval.training.data import DataSpec
+    from metis_eval.training.walk_data import WalkDataSpec
 
     preset, mask, main = config.preset, config.mask, runtime.env.is_main
-    out = out or Path("out") / f"metis-{preset}-{mask}"
+    walk = "-walk" if config.task == "walk" else ""
+    out = out or Path("out") / f"metis-{preset}-{mask}{walk}"
     suite, root, cache_dir, num_scenes, workers, recovery = data_args
     size = dict(image_height=config.image_height, image_width=config.image_width)
-    spec = DataSpec(**size, **recovery, seed=options.seed)
+    # walking samples have no recovery starts: the waypoints are positions, not a lane to rejoin
+    spec = WalkDataSpec(**size) if walk else DataSpec(**size, **recovery, seed=options.seed)
     data, key = _job_training_data(runtime.env, suite, root, spec, cache_dir, num_scenes, workers)
     metadata = {
         "suite": suite,

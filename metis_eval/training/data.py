@@ -176,26 +176,34 @@ def build_training_data(
 
 
 FIELDS = ("frames", "poses", "velocity", "acceleration", "command", "scene_ids")
+OPTIONAL_FIELDS = ("target",)
+"""Written only when present (walking data)."""
 
 
 def save_training_data(data: TrainingData, directory: Path) -> None:
     """One ``.npy`` per field (no pickles), written to a temporary directory and renamed."""
     tmp = directory.with_name(directory.name + f".tmp-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
-    for name in FIELDS:
-        np.save(tmp / f"{name}.npy", getattr(data, name), allow_pickle=False)
+    for name in FIELDS + OPTIONAL_FIELDS:
+        if getattr(data, name) is not None:
+            np.save(tmp / f"{name}.npy", getattr(data, name), allow_pickle=False)
     os.replace(tmp, directory)
 
 
 def load_training_data(directory: Path) -> TrainingData:
     """Read what :func:`save_training_data` wrote (refusing pickled arrays)."""
-    return TrainingData(**{name: np.load(directory / f"{name}.npy", allow_pickle=False) for name in FIELDS})
+    present = [n for n in OPTIONAL_FIELDS if (directory / f"{n}.npy").is_file()]
+    names = FIELDS + tuple(present)
+    return TrainingData(**{name: np.load(directory / f"{name}.npy", allow_pickle=False) for name in names})
 
 
 def load_or_build(
     suite: Suite, spec: DataSpec, cache_root: Path, *, num_scenes: int | None = None, workers: int = 1, on_scene=None
 ) -> tuple[TrainingData, str]:
     """The training data from the cache under ``cache_root``, built and cached on first use.
+
+    ``spec`` is a :class:`DataSpec` (driving) or a
+    :class:`~metis_eval.training.walk_data.WalkDataSpec` (walking suites).
 
     Returns:
         (data, cache key).
@@ -205,6 +213,9 @@ def load_or_build(
     directory = cache_root / f"{suite.name}-{len(ids)}-{key}"
     if (directory / "frames.npy").is_file():
         return load_training_data(directory), key
-    data = build_training_data(suite, spec, num_scenes=num_scenes, workers=workers, on_scene=on_scene)
+    build = build_training_data
+    if not isinstance(spec, DataSpec):  # a walking spec builds walking samples
+        from metis_eval.training.walk_data import build_walk_data as build
+    data = build(suite, spec, num_scenes=num_scenes, workers=workers, on_scene=on_scene)
     save_training_data(data, directory)
     return data, key
