@@ -171,6 +171,13 @@ def boxes_entity(
     )
 
 
+def cubes_entity(cubes: list[CubePrimitive], ns: int, lifetime_ns: int, entity_id: str) -> SceneEntity:
+    """Cubes as one entity (e.g. a walker)."""
+    return SceneEntity(
+        timestamp=stamp(ns), frame_id=WORLD_FRAME, id=entity_id, lifetime=_duration(lifetime_ns), cubes=cubes
+    )
+
+
 def ego_entity(state: np.ndarray, ns: int, lifetime_ns: int, entity_id: str = "ego") -> SceneEntity:
     """The ego box from a rear-axle state (11,)."""
     c = EGO.rear_axle_to_center

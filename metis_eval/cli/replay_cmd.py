@@ -43,9 +43,14 @@ def replay(
 ) -> None:
     """Print a recording's scene, agent, outcome and scores; optionally re-score and render it."""
     from metis_eval.recording import rescore, step_scores
+    from metis_eval.walking.record import is_walk_recording
 
     if render is not None:
         check_out_file(render, f"--render {render}")  # before reading: a bad target fails at once
+    if not file.is_dir() and is_walk_recording(file):
+        if render is not None or step_scores_ or tolerant:
+            fail(f"{file}: a walk recording: --render, --step-scores and --tolerant read driving recordings only")
+        _replay_walk(file, rescore_, format)
     recording = _read(file, tolerant, images=render is not None)
     summary = summarize(recording)
     code = 0
@@ -70,6 +75,53 @@ def replay(
     else:
         _print(summary)
     raise typer.Exit(code)
+
+
+def _replay_walk(file: Path, rescore_: bool, format: str) -> None:
+    """A walk recording: its scene, agent and scores; ``--rescore`` recomputes them from the file.
+
+    Raises:
+        typer.Exit: 0, or 1 when re-scoring finds a difference or the file cannot be read.
+    """
+    from metis_eval.walking.record import read_walk, rescore_walk, walk_summary
+    from scenarios.mcap_util import McapFileError
+
+    try:
+        recording = read_walk(file)
+        summary = walk_summary(recording)
+        code = 0
+        if rescore_:
+            found = rescore_walk(recording)
+            summary["rescore"] = {"ok": found.ok, "differences": list(found.mismatches)}
+            code = 0 if found.ok else 1
+    except (McapFileError, ValueError) as err:
+        fail(str(err))
+    if format == "json":
+        print_json(summary)
+    else:
+        _print_walk(summary)
+    raise typer.Exit(code)
+
+
+def _print_walk(summary: dict[str, Any]) -> None:
+    out = Console(width=None if sys.stdout.isatty() else 140)
+    out.print(
+        Text.assemble(
+            (str(summary["scene_id"]), "bold"),
+            f" (suite {summary['suite'] or '?'}) {summary['mode']}: walker ",
+            (str(summary["agent"]), "bold"),
+            f"; {summary['plans']} plans, {summary['camera_frames']} camera frames",
+        )
+    )
+    out.print(Text("   ".join(f"{k} {v}" for k, v in summary["scores"].items())))
+    if "rescore" in summary:
+        found = summary["rescore"]
+        if found["ok"]:
+            out.print(Text("rescore: every recorded value reproduced exactly", "green"))
+        else:
+            out.print(
+                Text(f"rescore: {len(found['differences'])} difference(s); first: {found['differences'][0]}", "red")
+            )
 
 
 def _read(file: Path, tolerant: bool, images: bool) -> Recording:

@@ -109,7 +109,7 @@ def score(
     from metis_eval.walking.run import is_walking_suite
 
     if is_walking_suite(suite):
-        _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format)
+        _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format, record)
         return
 
     config, execution = _configs(
@@ -146,7 +146,7 @@ def score(
     report(result, config, format, f"{agent} on {suite} ({config.label})")
 
 
-def _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format) -> None:
+def _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, format, record) -> None:
     """A walking suite: CityWalker's open loop (``pseudo``) or closed-loop walks; one table, one JSON file.
 
     Raises:
@@ -160,11 +160,18 @@ def _score_walking(agent, suite, agent_option, mode, out, num_scenes, root, form
 
     try:
         mode = walk_mode(mode)
-        walker = make_agent(agent, **dict(_agent_options(agent, agent_option)))
-        score = score_walking(walker, suite, mode, root=root, num_scenes=num_scenes)
+        options = dict(_agent_options(agent, agent_option))
+        walker = make_agent(agent, **options)
+        run_dir = out or Path("runs") / safe_name(f"{Path(agent).stem}-{suite}-{mode}")
+        header = {"agent_options": {k: str(v) for k, v in options.items()}}
+        if getattr(walker, "checkpoint_sha256", None):
+            header["checkpoint_sha256"] = walker.checkpoint_sha256
+        recordings = run_dir / "recordings" if record else None
+        score = score_walking(
+            walker, suite, mode, root=root, num_scenes=num_scenes, recordings=recordings, header=header
+        )
     except (ValueError, KeyError, FileNotFoundError) as err:
         fail(str(err))
-    run_dir = out or Path("runs") / safe_name(f"{Path(agent).stem}-{suite}-{mode}")
     path = write_score(score, run_dir)
     if format == "json":
         typer.echo(json.dumps(json.loads(path.read_text()), indent=1))

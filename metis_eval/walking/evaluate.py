@@ -16,7 +16,6 @@ import dataclasses
 
 import numpy as np
 
-from agents.walking import WalkPlan
 from metis_eval.walking.observe import observe, walker_camera
 from metrics.citywalk import WaypointSamples, evaluate_waypoints
 from metrics.walking import WalkOutcome, WalkWorld, walk_outcome
@@ -117,11 +116,38 @@ def walk_world(scenario: Scenario) -> WalkWorld:
 
 
 @dataclasses.dataclass(frozen=True)
+class PlanRecord:
+    """One plan of a closed-loop walk.
+
+    Attributes:
+        step: The log step it was made at.
+        pose: (3,) the walker's (x, y, heading) then, world frame.
+        waypoints: (5, 2) the plan, walker frame.
+        arrived: The plan's "arrived" flag.
+    """
+
+    step: int
+    pose: np.ndarray
+    waypoints: np.ndarray
+    arrived: bool
+
+
+@dataclasses.dataclass(frozen=True)
 class ClosedLoopWalk:
-    """A walked scene: the positions from the current step on and how it went."""
+    """A walked scene: the poses from the current step on, the plans and how it went.
+
+    Attributes:
+        scene_id: The scene.
+        positions: (T', 2) the walker's positions from the current step to the last.
+        headings: (T',) its headings (the direction it last moved in).
+        plans: Every plan, in order.
+        outcome: The judged walk.
+    """
 
     scene_id: str
-    positions: np.ndarray  # (T', 2), from current_index to the last step
+    positions: np.ndarray
+    headings: np.ndarray
+    plans: tuple[PlanRecord, ...]
     outcome: WalkOutcome
 
 
@@ -139,11 +165,41 @@ def _follow(position: np.ndarray, velocity: np.ndarray, goal: np.ndarray) -> tup
     return position + velocity * SIM_DT, velocity
 
 
-def _plan_points(plan: WalkPlan, pose: np.ndarray) -> np.ndarray:
+def _plan_points(plan: PlanRecord) -> np.ndarray:
     """(6, 2) world points of the plan at t = 0..5 s (the walker's position first)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    world = pose[:2] + plan.waypoints @ np.array([[c, s], [-s, c]])
-    return np.vstack([pose[None, :2], world])
+    c, s = np.cos(plan.pose[2]), np.sin(plan.pose[2])
+    world = plan.pose[:2] + plan.waypoints @ np.array([[c, s], [-s, c]])
+    return np.vstack([plan.pose[None, :2], world])
+
+
+_PLAN_TIMES = np.arange(smp.NUM_WAYPOINTS + 1) * smp.WAYPOINT_STEPS * SIM_DT
+
+
+class Walker:
+    """The walker's kinematic state during a walk (positions, heading, velocity)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        start = scenario.current_index
+        self.pose = scenario.ego.states[start, :3].copy()
+        self.velocity = (scenario.ego.states[start, :2] - scenario.ego.states[start - 1, :2]) / SIM_DT
+        self.past = [p for p in scenario.ego.states[: start + 1, :2]]
+        self.headings = [float(self.pose[2])]
+
+    def advance(self, step: int, plan: PlanRecord) -> None:
+        """Follow ``plan`` from log step ``step`` to ``step + 1``."""
+        points, tau = _plan_points(plan), (step + 1 - plan.step) * SIM_DT
+        goal = np.array([np.interp(tau, _PLAN_TIMES, points[:, 0]), np.interp(tau, _PLAN_TIMES, points[:, 1])])
+        position, self.velocity = _follow(self.pose[:2], self.velocity, goal)
+        if np.linalg.norm(self.velocity) > 0.05:
+            self.pose[2] = float(np.arctan2(self.velocity[1], self.velocity[0]))
+        self.pose[:2] = position
+        self.past.append(position.copy())
+        self.headings.append(float(self.pose[2]))
+
+
+def plan_steps(scenario: Scenario) -> range:
+    """The log steps a closed-loop walker replans at."""
+    return range(scenario.current_index, scenario.num_steps - 1, REPLAN_STEPS)
 
 
 def closed_loop_scene(agent, scenario: Scenario) -> ClosedLoopWalk:
@@ -151,28 +207,41 @@ def closed_loop_scene(agent, scenario: Scenario) -> ClosedLoopWalk:
     camera = walker_camera(scenario) if "camera" in agent.sensors else None
     privileged = "privileged" in agent.sensors
     agent.reset({"scene_id": scenario.id, "mode": "closed-loop"})
-    start = scenario.current_index
-    past = [p for p in scenario.ego.states[: start + 1, :2]]
-    pose = scenario.ego.states[start].copy()
-    velocity = scenario.ego.states[start, :2] - scenario.ego.states[start - 1, :2]
-    velocity = velocity / SIM_DT
-    times = np.arange(smp.NUM_WAYPOINTS + 1) * smp.WAYPOINT_STEPS * SIM_DT
-    points = None
-    for step in range(start, scenario.num_steps - 1):
-        if (step - start) % REPLAN_STEPS == 0:
-            plan = agent.act(observe(scenario, step, pose, np.array(past), camera, privileged))
+    walker, plans, replans = Walker(scenario), [], set(plan_steps(scenario))
+    for step in range(scenario.current_index, scenario.num_steps - 1):
+        if step in replans:
+            plan = agent.act(observe(scenario, step, walker.pose, np.array(walker.past), camera, privileged))
             plan.validate(agent.name)
-            points, planned_at = _plan_points(plan, pose), step
-        tau = (step + 1 - planned_at) * SIM_DT
-        goal = np.array([np.interp(tau, times, points[:, 0]), np.interp(tau, times, points[:, 1])])
-        position, velocity = _follow(pose[:2], velocity, goal)
-        if np.linalg.norm(velocity) > 0.05:
-            pose[2] = float(np.arctan2(velocity[1], velocity[0]))
-        pose[:2] = position
-        past.append(position.copy())
-    positions = np.array(past[start:])
-    world = _window(walk_world(scenario), start)
-    return ClosedLoopWalk(scenario.id, positions, walk_outcome(positions, world))
+            waypoints = np.asarray(plan.waypoints, dtype=np.float64)
+            plans.append(PlanRecord(step, walker.pose.copy(), waypoints, bool(plan.arrived)))
+        walker.advance(step, plans[-1])
+    return _judged(scenario, walker, tuple(plans))
+
+
+def replay_plans(scenario: Scenario, plans: tuple[PlanRecord, ...]) -> ClosedLoopWalk:
+    """The walk that ``plans`` (e.g. read from a recording) make on ``scenario``, judged again.
+
+    Raises:
+        ValueError: The plans are not at the replanning steps, or start elsewhere than the
+            walker was then.
+    """
+    steps = list(plan_steps(scenario))
+    if [p.step for p in plans] != steps:
+        raise ValueError(f"{scenario.id}: plans at steps {[p.step for p in plans]}, expected {steps}")
+    walker = Walker(scenario)
+    for plan in plans:
+        if not np.array_equal(plan.pose, walker.pose):
+            raise ValueError(f"{scenario.id}: the plan at step {plan.step} starts at {plan.pose}, not {walker.pose}")
+        for step in range(plan.step, min(plan.step + REPLAN_STEPS, scenario.num_steps - 1)):
+            walker.advance(step, plan)
+    return _judged(scenario, walker, plans)
+
+
+def _judged(scenario: Scenario, walker: Walker, plans: tuple[PlanRecord, ...]) -> ClosedLoopWalk:
+    start = scenario.current_index
+    positions = np.array(walker.past[start:])
+    outcome = walk_outcome(positions, _window(walk_world(scenario), start))
+    return ClosedLoopWalk(scenario.id, positions, np.array(walker.headings), plans, outcome)
 
 
 def _window(world: WalkWorld, start: int) -> WalkWorld:

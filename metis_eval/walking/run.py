@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from metis_eval.walking import evaluate as ev
+from metis_eval.walking.record import record_walk
 from metrics.citywalk import CATEGORIES, CityWalkTable, aggregate
 from scenarios.scenario import Scenario
 from scenarios.suites import load_suite, suite_spec
@@ -98,8 +99,20 @@ def score_walking(
     root=None,
     num_scenes: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    recordings: Path | None = None,
+    header: dict[str, Any] | None = None,
 ) -> WalkScore:
-    """Score ``agent`` (a built walking agent) on every scene of a walking suite."""
+    """Score ``agent`` (a built walking agent) on every scene of a walking suite.
+
+    Args:
+        agent: The walker.
+        suite: A walking suite; mode ``open-loop`` (or ``pseudo``) or ``closed-loop``.
+        root: Where generated suites live.
+        num_scenes: Only the first scenes.
+        progress: Called with (done, total) after each scene.
+        recordings: Write one MCAP per walked scene here (None: none).
+        header: Extra fields for the recordings' header (agent options, checkpoint digest).
+    """
     mode = walk_mode(mode)
     if getattr(agent, "task", "drive") != "walk":
         raise ValueError(f"agent {agent.name} drives; suite {suite} is a walking suite (try straight_to_target)")
@@ -107,12 +120,16 @@ def score_walking(
     results, failed = [], []
     for k, scenario in enumerate(scenes):
         try:
-            results.append(
+            result = (
                 ev.open_loop_scene(agent, scenario) if mode == "open-loop" else ev.closed_loop_scene(agent, scenario)
             )
         except Exception as err:  # a raising agent fails its scene, named; the run goes on
             failed.append((scenario.id, f"{type(err).__name__}: {err}"))
             results.append(_standing_still(scenario) if mode == "open-loop" else None)
+        else:
+            results.append(result)
+            if recordings is not None:
+                record_walk(recordings, scenario, {"agent": agent.name, "suite": suite, **(header or {})}, result)
         if progress:
             progress(k + 1, len(scenes))
     return _score(agent.name, suite, mode, scenes, results, tuple(failed))
