@@ -48,9 +48,9 @@ def replay(
     if render is not None:
         check_out_file(render, f"--render {render}")  # before reading: a bad target fails at once
     if not file.is_dir() and is_walk_recording(file):
-        if render is not None or step_scores_ or tolerant:
-            fail(f"{file}: a walk recording: --render, --step-scores and --tolerant read driving recordings only")
-        _replay_walk(file, rescore_, format)
+        if step_scores_ or tolerant:
+            fail(f"{file}: a walk recording: --step-scores and --tolerant read driving recordings only")
+        _replay_walk(file, rescore_, format, render)
     recording = _read(file, tolerant, images=render is not None)
     summary = summarize(recording)
     code = 0
@@ -77,8 +77,11 @@ def replay(
     raise typer.Exit(code)
 
 
-def _replay_walk(file: Path, rescore_: bool, format: str) -> None:
+def _replay_walk(file: Path, rescore_: bool, format: str, render: Path | None) -> None:
     """A walk recording: its scene, agent and scores; ``--rescore`` recomputes them from the file.
+
+    ``--render`` draws one picture of the walk (:mod:`metis_eval.walking.render`); animations
+    (.gif, .mp4) are for driving recordings.
 
     Raises:
         typer.Exit: 0, or 1 when re-scoring finds a difference or the file cannot be read.
@@ -96,6 +99,12 @@ def _replay_walk(file: Path, rescore_: bool, format: str) -> None:
             code = 0 if found.ok else 1
     except (McapFileError, ValueError) as err:
         fail(str(err))
+    if render is not None:
+        if render.suffix.lower() in (".gif", ".mp4"):
+            fail(f"--render {render}: a walk recording renders to a picture (.png, .svg, .pdf), not an animation")
+        from metis_eval.walking.render import render_walk
+
+        summary["render"] = str(render_walk(recording, render))
     if format == "json":
         print_json(summary)
     else:
@@ -198,6 +207,8 @@ def _print(summary: dict[str, Any]) -> None:
         else:
             first = found["differences"][0]
             out.print(Text(f"rescore: {len(found['differences'])} difference(s); first: {first}", "red"))
+    if "render" in summary:
+        out.print(Text(f"wrote {summary['render']}"))
     if "render" in summary:
         out.print(Text(f"wrote {summary['render']}"))
 

@@ -331,6 +331,12 @@ def read_walk(path: str | os.PathLike) -> WalkRecording:
     return WalkRecording(path, header, scenario, plans, poses, result, images)
 
 
+def read_walk_images(path: str | os.PathLike) -> list[tuple[int, bytes]]:
+    """(log time in ns, JPEG bytes) of every ``/camera`` frame of a walk recording."""
+    _, messages = read_all_strict(path)
+    return [(m.log_time, CompressedImage.FromString(m.data).data) for m in messages if m.topic == "/camera"]
+
+
 def _decode(path: Path, messages) -> dict[str, list[dict[str, Any]]]:
     by_topic: dict[str, list[dict[str, Any]]] = {topic: [] for topic in WALK_SCHEMAS}
     for message in messages:

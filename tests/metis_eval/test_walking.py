@@ -180,6 +180,15 @@ def test_score_and_replay_from_the_cli(tmp_path):
     assert replayed.exit_code == 0, replayed.output
     data = json.loads(replayed.output)
     assert data["rescore"]["ok"] and data["agent"] == "straight_to_target" and data["mode"] == "open-loop"
+    picture = tmp_path / "walk.png"
+    drawn = CliRunner().invoke(app, ["replay", str(files[0]), "--render", str(picture)])
+    assert drawn.exit_code == 0, drawn.output
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(picture).convert("RGB"))
+    assert pixels.shape[0] > 500 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50  # a drawn map, not blank
+    gif = CliRunner().invoke(app, ["replay", str(files[0]), "--render", str(tmp_path / "walk.gif")])
+    assert gif.exit_code == 2 and "renders to a picture" in gif.output
     refused = CliRunner().invoke(app, ["score", "--suite", "citywalk-mini", "--agent", "human", "--out", str(out)])
     assert refused.exit_code == 2 and "agent human drives" in refused.output
 
