@@ -25,7 +25,8 @@ test: setup
 
 # The main job: the shipped Metis checkpoint and the baselines on the shipped suites (mini and
 # town-mini, on the CARLA towns) in both modes, the leaderboard (markdown on stdout, HTML
-# report), and GIFs of one Metis scene of each suite.
+# report), and GIFs of one Metis scene of each suite; then urban navigation: the walking Metis and
+# the walking baselines on citywalk-mini (CityWalker's table, closed-loop walks), one walk re-scored.
 DEMO_OUT := out/demo
 demo: setup
 	$(BIN)/metis-eval leaderboard configs/demo.toml --out $(DEMO_OUT)
@@ -33,8 +34,12 @@ demo: setup
 		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.gif
 	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/town-mini-00013-crossing.closed-loop.mcap \
 		--rescore --render $(DEMO_OUT)/town-mini-00013-crossing.gif
+	$(BIN)/metis-eval leaderboard configs/demo_walk.toml --out $(DEMO_OUT)-walk
+	$(BIN)/metis-eval replay \
+		$(DEMO_OUT)-walk/Metis_tiny__walking_/citywalk-mini.closed-loop/recordings/citywalk-mini-00002-walk_crossing.closed-loop.mcap \
+		--rescore
 	@echo "report: $(DEMO_OUT)/leaderboard.html   animations: $(DEMO_OUT)/mini-00003-cut_in.gif" \
-		"$(DEMO_OUT)/town-mini-00013-crossing.gif"
+		"$(DEMO_OUT)/town-mini-00013-crossing.gif   walking: $(DEMO_OUT)-walk/leaderboard.md"
 
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py

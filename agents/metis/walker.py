@@ -47,7 +47,9 @@ class MetisWalkAgent(BaseWalkAgent):
         num_samples: Waypoint sets sampled per observation; the medoid is answered.
         seed: Noise seed (the noise depends only on (seed, scene)).
         micro_batch: Observations per model call, the last group padded (a fixed shape keeps a
-            plan independent of how many observations share the call).
+            plan independent of how many observations share the call). The default 1 costs
+            nothing in closed loop, where every call plans one walker (padding to 8 made it
+            8 times slower), and about the same in open loop.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
         dtype: ``auto``, ``float32``, ``bfloat16`` or ``float16``.
     """
@@ -61,7 +63,7 @@ class MetisWalkAgent(BaseWalkAgent):
         steps: int = 5,
         num_samples: int = 8,
         seed: int = 0,
-        micro_batch: int = 8,
+        micro_batch: int = 1,
         device: str = "cpu",
         dtype: str = "float32",
     ) -> None:

@@ -13,7 +13,7 @@ from agents.metis.normalization import NormStats, walk_vector
 from agents.metis.policy import MetisPolicy
 from agents.metis.train import TrainOptions, train
 from agents.metis.walker import MetisWalkAgent, walk_inputs
-from agents.walking import WalkObservation
+from agents.walking import StraightToTargetAgent, WalkObservation
 from metis_eval.training.walk_data import WalkDataSpec, build_walk_data, start_steps
 from metis_eval.walking.evaluate import open_loop_scene
 from metis_eval.walking.observe import observe, walker_camera
@@ -127,3 +127,22 @@ def test_a_walking_model_refuses_driving_data(walk_data):
         dataclasses.replace(walk_data, target=None).validate(config)
     with pytest.raises(ValueError, match="a driving model trains without walking targets"):
         walk_data.validate(preset("tiny"))
+
+
+def test_the_shipped_walking_checkpoint_beats_the_straight_line_on_citywalk_mini():
+    from pathlib import Path
+
+    from agents.metis.walker import DEFAULT_WALK_CHECKPOINT
+    from metis_eval.walking.run import score_walking
+
+    files = list(Path(DEFAULT_WALK_CHECKPOINT).iterdir())
+    assert sum(f.stat().st_size for f in files) <= 25 * 2**20  # the budget
+    agent = MetisWalkAgent()
+    assert agent.policy.config.task == "walk" and agent.policy.config.preset == "tiny"
+    metis = score_walking(agent, "citywalk-mini", "open-loop").table
+    straight = score_walking(StraightToTargetAgent(), "citywalk-mini", "open-loop").table
+    for column in ("All", "Mean"):
+        assert metis.l2[column] < straight.l2[column] and metis.maoe[column] < straight.maoe[column], column
+    # pinned (CPU, float32, the agent's defaults): any change to the model code or the inputs shows here
+    assert metis.l2["All"] == pytest.approx(0.7342806446354887, abs=1e-6)
+    assert metis.maoe["All"] == pytest.approx(8.386423601314783, abs=1e-4)
