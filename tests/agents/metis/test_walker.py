@@ -146,3 +146,20 @@ def test_the_shipped_walking_checkpoint_beats_the_straight_line_on_citywalk_mini
     # pinned (CPU, float32, the agent's defaults): any change to the model code or the inputs shows here
     assert metis.l2["All"] == pytest.approx(0.7342806446354887, abs=1e-6)
     assert metis.maoe["All"] == pytest.approx(8.386423601314783, abs=1e-4)
+
+
+def test_the_train_command_on_a_walking_suite_trains_a_walker(tmp_path):
+    from typer.testing import CliRunner
+
+    from metis_eval.cli.main import app
+
+    out = tmp_path / "walker"
+    args = ["train", "--suite", "citywalk-mini", "--num-scenes", "2", "--steps", "2", "--codec-steps", "1"]
+    args += ["--batch-size", "4", "--save-every", "0", "--out", str(out), "--cache-dir", str(tmp_path / "cache")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    policy = load_checkpoint(out)
+    assert policy.config.task == "walk" and policy.metadata["suite"] == "citywalk-mini"
+    assert policy.metadata["data_spec"]["start_stride"] == "2"
+    plan = MetisWalkAgent(out, num_samples=2, steps=1)  # the walker loads what the command wrote
+    assert plan.policy.config.num_waypoints == 5
