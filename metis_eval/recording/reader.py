@@ -169,7 +169,7 @@ def read_recording(path: str | os.PathLike, *, strict: bool = True, images: bool
         cut = "" if complete else f"; the file was cut ({lost} bytes unreadable) before the attachment ended"
         raise McapFileError(path, f"no {SCENARIO_ATTACHMENT} attachment (the scene the rollout drove){cut}")
     scenario = read_scenario_bytes(attachments[SCENARIO_ATTACHMENT], f"{path}[{SCENARIO_ATTACHMENT}]")
-    by_topic = _decode_all(path, messages)
+    by_topic = decode_json_channels(path, messages, SCHEMAS)
     return _build(path, by_topic, scenario, complete, lost, messages, images)
 
 
@@ -183,10 +183,18 @@ def _check_topics(path: Path, topics: dict[str, str]) -> None:
             raise McapFileError(path, f"channel {topic} has schema {topics[topic]!r}, expected {name!r}")
 
 
-def _decode_all(path: Path, messages: list[RawMessage]) -> dict[str, list[dict[str, Any]]]:
+def decode_json_channels(
+    path: Path, messages: list[RawMessage], schemas: dict[str, tuple[str, bytes]]
+) -> dict[str, list[dict[str, Any]]]:
+    """The JSON messages of ``schemas``' topics by topic, each checked for its schema's required keys.
+
+    Raises:
+        McapFileError: Naming the file, the topic and the log time of a message that is not a
+            JSON object or lacks a required key.
+    """
     by_topic: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for message in messages:
-        if message.topic not in SCHEMAS:
+        if message.topic not in schemas:
             continue
         try:
             data = json.loads(message.data)
@@ -194,7 +202,7 @@ def _decode_all(path: Path, messages: list[RawMessage]) -> dict[str, list[dict[s
             raise McapFileError(path, f"schema violation: {message.topic} at t={message.log_time} ns: {err}") from None
         if not isinstance(data, dict):
             raise McapFileError(path, f"schema violation: {message.topic} is {type(data).__name__}, expected an object")
-        missing = [k for k in json.loads(SCHEMAS[message.topic][1])["required"] if k not in data]
+        missing = [k for k in json.loads(schemas[message.topic][1])["required"] if k not in data]
         if missing:
             raise McapFileError(path, f"schema violation: {message.topic} at t={message.log_time} ns lacks {missing}")
         by_topic[message.topic].append(data)

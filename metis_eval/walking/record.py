@@ -25,7 +25,6 @@ after the scene was scored, as ``<name>.mcap.part`` renamed when closed.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from pathlib import Path
@@ -41,6 +40,7 @@ from mcap_protobuf.schema import register_schema
 from metis_eval import __version__
 from metis_eval.recording import viewer
 from metis_eval.recording.format import SCENARIO_ATTACHMENT, SCENE_FRAME, TIME_BASE
+from metis_eval.recording.reader import decode_json_channels
 from metis_eval.recording.recorder import STEP_NS, jpeg, recording_path
 from metis_eval.walking import evaluate as ev
 from metis_eval.walking.observe import walker_camera
@@ -315,7 +315,7 @@ def read_walk(path: str | os.PathLike) -> WalkRecording:
     if SCENARIO_ATTACHMENT not in attachments:
         raise McapFileError(path, f"no {SCENARIO_ATTACHMENT} attachment (the scene that was walked)")
     scenario = read_scenario_bytes(attachments[SCENARIO_ATTACHMENT], f"{path}[{SCENARIO_ATTACHMENT}]")
-    by_topic = _decode(path, messages)
+    by_topic = decode_json_channels(path, messages, WALK_SCHEMAS)
     header = _one(path, by_topic, "/walk/header")
     if header["format"] != WALK_FORMAT or header["format_version"] != WALK_FORMAT_VERSION:
         raise McapFileError(path, f"unsupported walk format {header['format']!r} v{header['format_version']}")
@@ -335,23 +335,6 @@ def read_walk_images(path: str | os.PathLike) -> list[tuple[int, bytes]]:
     """(log time in ns, JPEG bytes) of every ``/camera`` frame of a walk recording."""
     _, messages = read_all_strict(path)
     return [(m.log_time, CompressedImage.FromString(m.data).data) for m in messages if m.topic == "/camera"]
-
-
-def _decode(path: Path, messages) -> dict[str, list[dict[str, Any]]]:
-    by_topic: dict[str, list[dict[str, Any]]] = {topic: [] for topic in WALK_SCHEMAS}
-    for message in messages:
-        if message.topic not in WALK_SCHEMAS:
-            continue
-        try:
-            data = json.loads(message.data)
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise McapFileError(path, f"schema violation: {message.topic} at t={message.log_time} ns: {err}") from None
-        required = json.loads(WALK_SCHEMAS[message.topic][1])["required"]
-        missing = [k for k in required if not isinstance(data, dict) or k not in data]
-        if missing:
-            raise McapFileError(path, f"schema violation: {message.topic} at t={message.log_time} ns lacks {missing}")
-        by_topic[message.topic].append(data)
-    return by_topic
 
 
 def _one(path: Path, by_topic: dict[str, list[dict[str, Any]]], topic: str) -> dict[str, Any]:
