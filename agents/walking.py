@@ -16,6 +16,7 @@ Baselines:
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -76,8 +77,8 @@ class WalkPlan:
             )
 
 
-class BaseWalkAgent:
-    """Defaults every walker shares: stateless reset, batches as a loop."""
+class BaseWalkAgent(abc.ABC):
+    """Defaults every walker shares: stateless reset, batches as a loop; subclasses define ``act``."""
 
     name = "base_walker"
     task = "walk"
@@ -85,10 +86,11 @@ class BaseWalkAgent:
 
     def reset(self, info: Mapping[str, Any]) -> None:
         """Start a new scene (nothing to forget by default)."""
+        return None  # a default, not an abstract hook: stateless walkers keep it
 
+    @abc.abstractmethod
     def act(self, observation: WalkObservation) -> WalkPlan:
-        """Subclasses plan here."""
-        raise NotImplementedError
+        """One plan for one observation."""
 
     def act_batch(self, observations: Sequence[WalkObservation]) -> list[WalkPlan]:
         """One plan per observation."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import zlib
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -22,7 +23,7 @@ from agents.metis.train import WALK_INSTRUCTION
 from agents.walking import BaseWalkAgent, WalkObservation, WalkPlan
 from scenarios.walking import samples as smp
 
-DEFAULT_WALK_CHECKPOINT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "walk")
+DEFAULT_WALK_CHECKPOINT = Path(__file__).resolve().parent / "walk"
 HISTORY_DT_S = 0.5
 """Seconds between the observation's history points (the velocity input is their last difference)."""
 

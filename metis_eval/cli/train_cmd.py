@@ -242,7 +242,12 @@ def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int, 
     with _bar(not quiet) as bar:
         task = bar.add_task(escape(f"rendering {suite} clips"), total=count, info="")
         data, key = load_or_build(
-            loaded, spec, cache_dir, num_scenes=num_scenes, workers=workers, on_scene=lambda _: bar.advance(task)
+            loaded,
+            spec,
+            cache_dir,
+            num_scenes=num_scenes,
+            workers=workers,
+            on_scene=lambda _: bar.advance(task),
         )
         bar.update(task, completed=count)
     if not quiet:

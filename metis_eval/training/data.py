@@ -76,6 +76,10 @@ class DataSpec:
         payload = json.dumps([BUILDER_VERSION, dataclasses.asdict(self), scene_hashes], sort_keys=True, default=str)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
+    def build(self, suite: Suite, **options) -> TrainingData:
+        """:func:`build_training_data` with this spec."""
+        return build_training_data(suite, self, **options)
+
 
 def start_steps(scenario: Scenario, stride: int) -> range:
     """Log steps a sample may start at (the whole 4 s future must be logged and valid)."""
@@ -136,6 +140,30 @@ def _scene_job(args: tuple[str, str, DataSpec, int]) -> dict[str, np.ndarray]:
     return scene_samples(read_scenario(path), spec, index)
 
 
+def map_scenes(job, jobs: list, ids: list[str], workers: int, on_scene=None) -> list[dict[str, np.ndarray]]:
+    """``job`` over ``jobs`` (one per scene id in ``ids``), in order, in ``workers`` processes.
+
+    ``on_scene`` is called with each scene id as its samples arrive. The result does not depend
+    on ``workers``.
+    """
+    if workers <= 1:
+        parts = []
+        for sid, item in zip(ids, jobs, strict=True):
+            parts.append(job(item))
+            if on_scene:
+                on_scene(sid)
+        return parts
+    # forked workers never run torch (frames are resized with numpy): a forked child of a
+    # process whose OpenMP pool is running would deadlock in its first parallel torch op
+    parts = []
+    with concurrent.futures.ProcessPoolExecutor(workers) as pool:
+        for sid, part in zip(ids, pool.map(job, jobs, chunksize=4), strict=True):
+            parts.append(part)
+            if on_scene:
+                on_scene(sid)
+    return parts
+
+
 def build_training_data(
     suite: Suite, spec: DataSpec, *, num_scenes: int | None = None, workers: int = 1, on_scene=None
 ) -> TrainingData:
@@ -150,20 +178,7 @@ def build_training_data(
     """
     ids = suite.scene_ids[: num_scenes or None]
     jobs = [(str(suite.path(sid)), sid, spec, i) for i, sid in enumerate(ids)]
-    parts: list[dict[str, np.ndarray]] = []
-    if workers <= 1:
-        for job in jobs:
-            parts.append(_scene_job(job))
-            if on_scene:
-                on_scene(job[1])
-    else:
-        # forked workers never run torch (frames are resized with numpy): a forked child of a
-        # process whose OpenMP pool is running would deadlock in its first parallel torch op
-        with concurrent.futures.ProcessPoolExecutor(workers) as pool:
-            for job, part in zip(jobs, pool.map(_scene_job, jobs, chunksize=4), strict=True):
-                parts.append(part)
-                if on_scene:
-                    on_scene(job[1])
+    parts = map_scenes(_scene_job, jobs, ids, workers, on_scene)
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return TrainingData(
         frames=merged["frames"],
@@ -198,12 +213,18 @@ def load_training_data(directory: Path) -> TrainingData:
 
 
 def load_or_build(
-    suite: Suite, spec: DataSpec, cache_root: Path, *, num_scenes: int | None = None, workers: int = 1, on_scene=None
+    suite: Suite,
+    spec: DataSpec,
+    cache_root: Path,
+    *,
+    num_scenes: int | None = None,
+    workers: int = 1,
+    on_scene=None,
 ) -> tuple[TrainingData, str]:
-    """The training data from the cache under ``cache_root``, built and cached on first use.
+    """The training data from the cache under ``cache_root``, built (``spec.build``) and cached on first use.
 
     ``spec`` is a :class:`DataSpec` (driving) or a
-    :class:`~metis_eval.training.walk_data.WalkDataSpec` (walking suites).
+    :class:`~metis_eval.training.walk_data.WalkDataSpec` (walking suites); each builds its own.
 
     Returns:
         (data, cache key).
@@ -213,9 +234,6 @@ def load_or_build(
     directory = cache_root / f"{suite.name}-{len(ids)}-{key}"
     if (directory / "frames.npy").is_file():
         return load_training_data(directory), key
-    build = build_training_data
-    if not isinstance(spec, DataSpec):  # a walking spec builds walking samples
-        from metis_eval.training.walk_data import build_walk_data as build
-    data = build(suite, spec, num_scenes=num_scenes, workers=workers, on_scene=on_scene)
+    data = spec.build(suite, num_scenes=num_scenes, workers=workers, on_scene=on_scene)
     save_training_data(data, directory)
     return data, key

@@ -11,7 +11,6 @@ video expert's future).
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import hashlib
 import json
@@ -22,8 +21,8 @@ import numpy as np
 from agents.metis.normalization import resize_frames
 from agents.metis.train import TrainingData
 from agents.metis.walker import walk_inputs
-from metis_eval.env.core import scene_boxes
-from metis_eval.walking.observe import WALKER_CAMERA, observe, walker_camera
+from metis_eval.training.data import map_scenes
+from metis_eval.walking.observe import WALKER_CAMERA, boxes_at, observe, walker_camera
 from scenarios.scenario import Scenario
 from scenarios.suites import Suite
 from scenarios.walking import samples as smp
@@ -54,6 +53,10 @@ class WalkDataSpec:
         payload = [BUILDER_VERSION, dataclasses.asdict(self), dataclasses.asdict(WALKER_CAMERA), scene_hashes]
         return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
+    def build(self, suite: Suite, **options) -> TrainingData:
+        """:func:`build_walk_data` with this spec."""
+        return build_walk_data(suite, self, **options)
+
 
 def start_steps(scenario: Scenario, stride: int) -> range:
     """Steps a sample may start at: 5 s of logged future after each."""
@@ -71,7 +74,7 @@ def scene_samples(scenario: Scenario, spec: WalkDataSpec) -> dict[str, np.ndarra
         clip = [obs.camera]
         for k in range(1, NUM_FUTURE_FRAMES + 1):
             t = step + k * FRAME_STRIDE
-            clip.append(camera.render(states[t], scene_boxes(scenario, t, scenario.tracks.at(t))))
+            clip.append(camera.render(states[t], boxes_at(scenario, t)))
         future = states[step + smp.WAYPOINT_STEPS * np.arange(1, smp.NUM_WAYPOINTS + 1), :2]
         velocity, target = walk_inputs(obs)
         rows["frames"].append(resize_frames(np.stack(clip), spec.image_height, spec.image_width))
@@ -100,20 +103,7 @@ def build_walk_data(
         ValueError: A scene without a walking task (a driving suite).
     """
     ids = suite.scene_ids[: num_scenes or None]
-    jobs = [(str(suite.path(sid)), spec) for sid in ids]
-    parts = []
-    if workers <= 1:
-        for sid, job in zip(ids, jobs, strict=True):
-            parts.append(_scene_job(job))
-            if on_scene:
-                on_scene(sid)
-    else:
-        # forked workers never run torch (see metis_eval.training.data)
-        with concurrent.futures.ProcessPoolExecutor(workers) as pool:
-            for sid, part in zip(ids, pool.map(_scene_job, jobs, chunksize=4), strict=True):
-                parts.append(part)
-                if on_scene:
-                    on_scene(sid)
+    parts = map_scenes(_scene_job, [(str(suite.path(sid)), spec) for sid in ids], ids, workers, on_scene)
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     n = len(merged["poses"])
     return TrainingData(

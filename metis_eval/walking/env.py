@@ -121,9 +121,7 @@ class CityWalkEnv(gym.Env):
         before = self._distance()
         plan = ev.PlanRecord(self._step, self._walker.pose.copy(), waypoints, False)
         self._plans.append(plan)
-        for step in range(self._step, min(self._step + ev.REPLAN_STEPS, last)):
-            self._walker.advance(step, plan)
-        self._step = min(self._step + ev.REPLAN_STEPS, last)
+        self._step = self._walker.follow(plan, last)
         truncated = self._step >= last
         obs = self._observe()
         info = self._info()

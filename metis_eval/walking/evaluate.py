@@ -165,11 +165,10 @@ def _follow(position: np.ndarray, velocity: np.ndarray, goal: np.ndarray) -> tup
     return position + velocity * SIM_DT, velocity
 
 
-def _plan_points(plan: PlanRecord) -> np.ndarray:
-    """(6, 2) world points of the plan at t = 0..5 s (the walker's position first)."""
-    c, s = np.cos(plan.pose[2]), np.sin(plan.pose[2])
-    world = plan.pose[:2] + plan.waypoints @ np.array([[c, s], [-s, c]])
-    return np.vstack([plan.pose[None, :2], world])
+def plan_world(pose: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
+    """(6, 2) world points of (5, 2) walker-frame ``waypoints`` made at ``pose``, the pose's position first."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return np.vstack([pose[None, :2], pose[:2] + waypoints @ np.array([[c, s], [-s, c]])])
 
 
 _PLAN_TIMES = np.arange(smp.NUM_WAYPOINTS + 1) * smp.WAYPOINT_STEPS * SIM_DT
@@ -187,7 +186,7 @@ class Walker:
 
     def advance(self, step: int, plan: PlanRecord) -> None:
         """Follow ``plan`` from log step ``step`` to ``step + 1``."""
-        points, tau = _plan_points(plan), (step + 1 - plan.step) * SIM_DT
+        points, tau = plan_world(plan.pose, plan.waypoints), (step + 1 - plan.step) * SIM_DT
         goal = np.array([np.interp(tau, _PLAN_TIMES, points[:, 0]), np.interp(tau, _PLAN_TIMES, points[:, 1])])
         position, self.velocity = _follow(self.pose[:2], self.velocity, goal)
         if np.linalg.norm(self.velocity) > 0.05:
@@ -195,6 +194,13 @@ class Walker:
         self.pose[:2] = position
         self.past.append(position.copy())
         self.headings.append(float(self.pose[2]))
+
+    def follow(self, plan: PlanRecord, last_step: int) -> int:
+        """Follow ``plan`` until the next replan or ``last_step``; returns the step reached."""
+        end = min(plan.step + REPLAN_STEPS, last_step)
+        for step in range(plan.step, end):
+            self.advance(step, plan)
+        return end
 
 
 def plan_steps(scenario: Scenario) -> range:
@@ -207,14 +213,13 @@ def closed_loop_scene(agent, scenario: Scenario) -> ClosedLoopWalk:
     camera = walker_camera(scenario) if "camera" in agent.sensors else None
     privileged = "privileged" in agent.sensors
     agent.reset({"scene_id": scenario.id, "mode": "closed-loop"})
-    walker, plans, replans = Walker(scenario), [], set(plan_steps(scenario))
-    for step in range(scenario.current_index, scenario.num_steps - 1):
-        if step in replans:
-            plan = agent.act(observe(scenario, step, walker.pose, np.array(walker.past), camera, privileged))
-            plan.validate(agent.name)
-            waypoints = np.asarray(plan.waypoints, dtype=np.float64)
-            plans.append(PlanRecord(step, walker.pose.copy(), waypoints, bool(plan.arrived)))
-        walker.advance(step, plans[-1])
+    walker, plans = Walker(scenario), []
+    for step in plan_steps(scenario):
+        plan = agent.act(observe(scenario, step, walker.pose, np.array(walker.past), camera, privileged))
+        plan.validate(agent.name)
+        waypoints = np.asarray(plan.waypoints, dtype=np.float64)
+        plans.append(PlanRecord(step, walker.pose.copy(), waypoints, bool(plan.arrived)))
+        walker.follow(plans[-1], scenario.num_steps - 1)
     return _judged(scenario, walker, tuple(plans))
 
 
@@ -232,8 +237,7 @@ def replay_plans(scenario: Scenario, plans: tuple[PlanRecord, ...]) -> ClosedLoo
     for plan in plans:
         if not np.array_equal(plan.pose, walker.pose):
             raise ValueError(f"{scenario.id}: the plan at step {plan.step} starts at {plan.pose}, not {walker.pose}")
-        for step in range(plan.step, min(plan.step + REPLAN_STEPS, scenario.num_steps - 1)):
-            walker.advance(step, plan)
+        walker.follow(plan, scenario.num_steps - 1)
     return _judged(scenario, walker, plans)
 
 

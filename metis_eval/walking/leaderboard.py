@@ -74,7 +74,8 @@ def run_walk_leaderboard(
         score = score_walking(agent, suite, walk, progress=report, **where)
         write_score(score, cell_dir)
         cells.append({"entry": entry.name, "note": entry.note, "checkpoint": entry.checkpoint, "score": score})
-    return [_json_cell(c) for c in cells], write_walk_reports(board, cells)
+    paths = write_walk_reports(board, cells)
+    return json.loads(paths["json"].read_text())["cells"], paths
 
 
 def _walker(board: Leaderboard, entry, config):

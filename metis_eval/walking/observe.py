@@ -44,7 +44,7 @@ def observe(
     """
     image = None
     if camera is not None:
-        image = camera.render(ego_state, _people_and_things(scenario, step))
+        image = camera.render(ego_state, boxes_at(scenario, step))
     picks = past[::-5][::-1][-(HISTORY_STEPS // 5 + 1) :]
     speed = float(np.linalg.norm(past[-1] - past[-2]) / SIM_DT) if len(past) > 1 else 0.0
     return WalkObservation(
@@ -58,7 +58,8 @@ def observe(
     )
 
 
-def _people_and_things(scenario: Scenario, step: int):
+def boxes_at(scenario: Scenario, step: int):
+    """The camera's boxes at log ``step`` (held at the log's last step past its end)."""
     return scene_boxes(scenario, step, scenario.tracks.at(min(step, scenario.num_steps - 1)))
 
 

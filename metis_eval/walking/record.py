@@ -43,7 +43,7 @@ from metis_eval.recording.format import SCENARIO_ATTACHMENT, SCENE_FRAME, TIME_B
 from metis_eval.recording.reader import decode_json_channels
 from metis_eval.recording.recorder import STEP_NS, jpeg, recording_path
 from metis_eval.walking import evaluate as ev
-from metis_eval.walking.observe import walker_camera
+from metis_eval.walking.observe import boxes_at, walker_camera
 from scenarios import foxglove as fox
 from scenarios.mcap_io import read_scenario_bytes, scenario_bytes
 from scenarios.mcap_util import McapFileError, json_bytes, json_schema, read_all_strict, read_attachments
@@ -156,7 +156,7 @@ class _WalkWriter:
     def proto(self, topic: str, message, ns: int) -> None:
         self.writer.add_message(self.channels[topic], log_time=ns, data=message.SerializeToString(), publish_time=ns)
 
-    def frame(self, step: int, pose: np.ndarray, plan_world: np.ndarray | None, lifetime_ns: int) -> None:
+    def frame(self, step: int, pose: np.ndarray, world_plan: np.ndarray | None, lifetime_ns: int) -> None:
         """The walker, its plan, the people, vehicles and lights at ``step`` (Foxglove only)."""
         ns = step * STEP_NS
         snapshot = self.scenario.tracks.at(min(step, self.scenario.num_steps - 1))
@@ -164,8 +164,8 @@ class _WalkWriter:
         length, width, height = WALKER_SIZE_M
         cube = fox.box_cube(pose[0], pose[1], pose[2], length, width, height, WALKER_RGBA)
         entities.append(fox.cubes_entity([cube], ns, lifetime_ns, "walker"))
-        if plan_world is not None:
-            entities.append(fox.path_entity(plan_world, ns, lifetime_ns, "plan", viewer.PLAN_RGBA))
+        if world_plan is not None:
+            entities.append(fox.path_entity(world_plan, ns, lifetime_ns, "plan", viewer.PLAN_RGBA))
         self.proto("/scene", viewer.in_scene_frame(SceneUpdate(entities=entities), self.origin), ns)
         self.proto("/tf", fox.ego_transform(np.asarray(pose, dtype=np.float64), ns), ns)
 
@@ -179,11 +179,6 @@ class _WalkWriter:
         self.stream.close()
         os.replace(self.part, self.path)
         return self.path
-
-
-def _plan_world(pose: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return np.vstack([pose[None, :2], pose[:2] + waypoints @ np.array([[c, s], [-s, c]])])
 
 
 def record_walk(out_dir: str | os.PathLike, scenario: Scenario, header: dict[str, Any], result) -> Path:
@@ -220,7 +215,7 @@ def _write_open(writer: _WalkWriter, scenario: Scenario, scene: ev.OpenLoopScene
         pose = scenario.ego.states[int(step), :3]
         plan = {"step": int(step), "pose": pose.tolist(), "waypoints": scene.predicted[i].tolist()}
         writer.json("/walk/plan", {**plan, "arrived": bool(scene.predicted_arrived[i])}, times[i])
-        writer.frame(int(step), pose, _plan_world(pose, scene.predicted[i]), lifetime)
+        writer.frame(int(step), pose, ev.plan_world(pose, scene.predicted[i]), lifetime)
         writer.image(_render(scenario, camera, int(step), scenario.ego.states[int(step)]), times[i])
         writer.writer.flush()
 
@@ -240,7 +235,7 @@ def _write_closed(writer: _WalkWriter, scenario: Scenario, walk: ev.ClosedLoopWa
             state = np.zeros(11)
             state[:3] = pose
             writer.image(_render(scenario, camera, step, state), ns)
-        world_plan = _plan_world(current.pose, current.waypoints) if current is not None else None
+        world_plan = ev.plan_world(current.pose, current.waypoints) if current is not None else None
         last = k == len(walk.positions) - 1
         writer.frame(step, pose, world_plan, viewer.FOREVER if last else STEP_NS)
         if step in plans:
@@ -248,9 +243,7 @@ def _write_closed(writer: _WalkWriter, scenario: Scenario, walk: ev.ClosedLoopWa
 
 
 def _render(scenario: Scenario, camera, step: int, state: np.ndarray) -> np.ndarray:
-    from metis_eval.env.core import scene_boxes
-
-    return camera.render(state, scene_boxes(scenario, step, scenario.tracks.at(min(step, scenario.num_steps - 1))))
+    return camera.render(state, boxes_at(scenario, step))
 
 
 # ---- reading and re-scoring ------------------------------------------------------------------

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from metis_eval.walking.evaluate import plan_world
 from metis_eval.walking.record import WalkRecording, read_walk_images
 from scenarios.geometry import box_corners
 from scenarios.plotting import AGENT_COLORS, draw_lights, draw_map
@@ -85,11 +86,6 @@ def _people_and_vehicles(ax, scenario, step: int) -> None:
             ax.fill(box[:, 0], box[:, 1], color=color, alpha=0.95, zorder=4)
 
 
-def _world(pose: np.ndarray, waypoints: np.ndarray) -> np.ndarray:
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return np.vstack([pose[None, :2], pose[:2] + waypoints @ np.array([[c, s], [-s, c]])])
-
-
 def _closed(ax, recording: WalkRecording, step: int) -> np.ndarray:
     poses = recording.poses
     upto = poses[: step - recording.scenario.current_index + 1]
@@ -97,7 +93,7 @@ def _closed(ax, recording: WalkRecording, step: int) -> np.ndarray:
     ax.plot(upto[:, 0], upto[:, 1], color=WALK_COLOR, lw=2.0, zorder=7, label="walked")
     ax.add_patch(_disc(upto[-1], WALK_COLOR))
     plan = max((p for p in recording.plans if p.step <= step), key=lambda p: p.step)
-    world = _world(plan.pose, plan.waypoints)
+    world = plan_world(plan.pose, plan.waypoints)
     ax.plot(world[:, 0], world[:, 1], "o-", color=PLAN_COLOR, ms=3, lw=1.2, zorder=8, label="plan in force")
     return np.vstack([poses[:, :2], world])
 
@@ -106,7 +102,7 @@ def _open(ax, recording: WalkRecording) -> np.ndarray:
     truth = np.array(recording.result["truth"])
     drawn = []
     for k, plan in enumerate(recording.plans):
-        world, true = _world(plan.pose, plan.waypoints), _world(plan.pose, truth[k])
+        world, true = plan_world(plan.pose, plan.waypoints), plan_world(plan.pose, truth[k])
         ax.plot(true[:, 0], true[:, 1], "o-", color=EXPERT_COLOR, ms=2, lw=0.8, alpha=0.6, zorder=6)
         label = "predicted (each sample)" if k == 0 else None
         ax.plot(world[:, 0], world[:, 1], "o-", color=PLAN_COLOR, ms=2.5, lw=1.2, zorder=8, label=label)

@@ -73,12 +73,6 @@ class WalkScore:
     scenes: tuple[dict[str, Any], ...]
 
 
-def _scenes(suite: str, root, num_scenes: int | None) -> list[Scenario]:
-    loaded = load_suite(suite, root)
-    ids = loaded.scene_ids[:num_scenes] if num_scenes else loaded.scene_ids
-    return [loaded.load(scene_id) for scene_id in ids]
-
-
 def _standing_still(scenario: Scenario) -> ev.OpenLoopScene:
     samples = smp.walk_samples(scenario)
     return ev.OpenLoopScene(
@@ -116,9 +110,11 @@ def score_walking(
     mode = walk_mode(mode)
     if getattr(agent, "task", "drive") != "walk":
         raise ValueError(f"agent {agent.name} drives; suite {suite} is a walking suite (try straight_to_target)")
-    scenes = _scenes(suite, root, num_scenes)
+    loaded = load_suite(suite, root)
+    ids = loaded.scene_ids[:num_scenes] if num_scenes else loaded.scene_ids
     results, failed = [], []
-    for k, scenario in enumerate(scenes):
+    for k, scene_id in enumerate(ids):
+        scenario = loaded.load(scene_id)  # one scene in memory at a time
         try:
             result = (
                 ev.open_loop_scene(agent, scenario) if mode == "open-loop" else ev.closed_loop_scene(agent, scenario)
@@ -131,17 +127,17 @@ def score_walking(
             if recordings is not None:
                 record_walk(recordings, scenario, {"agent": agent.name, "suite": suite, **(header or {})}, result)
         if progress:
-            progress(k + 1, len(scenes))
-    return _score(agent.name, suite, mode, scenes, results, tuple(failed))
+            progress(k + 1, len(ids))
+    return _score(agent.name, suite, mode, ids, results, tuple(failed))
 
 
-def _score(name, suite, mode, scenes, results, failed) -> WalkScore:
+def _score(name, suite, mode, ids, results, failed) -> WalkScore:
     if mode == "open-loop":
         table = aggregate(ev.pooled(results))
         rows = tuple(_open_row(r) for r in results)
-        return WalkScore(name, suite, mode, len(scenes), failed, table, None, rows)
-    rows = tuple(_closed_row(s, r) for s, r in zip(scenes, results, strict=True))
-    return WalkScore(name, suite, mode, len(scenes), failed, None, _closed_rates(rows), rows)
+        return WalkScore(name, suite, mode, len(ids), failed, table, None, rows)
+    rows = tuple(_closed_row(i, r) for i, r in zip(ids, results, strict=True))
+    return WalkScore(name, suite, mode, len(ids), failed, None, _closed_rates(rows), rows)
 
 
 def _open_row(scene: ev.OpenLoopScene) -> dict[str, Any]:
@@ -164,12 +160,12 @@ EVENTS = (
 )
 
 
-def _closed_row(scenario: Scenario, walk: ev.ClosedLoopWalk | None) -> dict[str, Any]:
+def _closed_row(scene_id: str, walk: ev.ClosedLoopWalk | None) -> dict[str, Any]:
     if walk is None:
-        return {"scene_id": scenario.id, "failed": True, "arrived": False, "safe": False, "success": False}
+        return {"scene_id": scene_id, "failed": True, "arrived": False, "safe": False, "success": False}
     outcome = walk.outcome
     return {
-        "scene_id": scenario.id,
+        "scene_id": scene_id,
         "failed": False,
         "arrived": outcome.arrived,
         "safe": outcome.safe,
