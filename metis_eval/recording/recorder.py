@@ -114,6 +114,15 @@ def jpeg(image: np.ndarray, quality: int) -> bytes:
     return buffer.getvalue()
 
 
+def register_json_channels(writer: Writer, schemas: Mapping[str, tuple[str, bytes]]) -> dict[str, int]:
+    """Register one JSON channel per topic of ``schemas`` (topic -> (schema name, JSON schema)); topic -> channel id."""
+    channels = {}
+    for topic, (name, schema) in schemas.items():
+        schema_id = writer.register_schema(name=name, encoding="jsonschema", data=schema)
+        channels[topic] = writer.register_channel(topic, "json", schema_id)
+    return channels
+
+
 class McapRecorder:
     """Records every scene of a rollout to ``out_dir``.
 
@@ -221,10 +230,7 @@ class SceneWriter:
         return metadata
 
     def _register(self) -> dict[str, int]:
-        channels = {}
-        for topic, (name, schema) in SCHEMAS.items():
-            schema_id = self.writer.register_schema(name=name, encoding="jsonschema", data=schema)
-            channels[topic] = self.writer.register_channel(topic, "json", schema_id)
+        channels = register_json_channels(self.writer, SCHEMAS)
         scene = register_schema(self.writer, SceneUpdate)
         image = register_schema(self.writer, CompressedImage)
         transform = register_schema(self.writer, FrameTransform)

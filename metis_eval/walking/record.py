@@ -41,7 +41,7 @@ from metis_eval import __version__
 from metis_eval.recording import viewer
 from metis_eval.recording.format import SCENARIO_ATTACHMENT, SCENE_FRAME, TIME_BASE
 from metis_eval.recording.reader import decode_json_channels
-from metis_eval.recording.recorder import STEP_NS, jpeg, recording_path
+from metis_eval.recording.recorder import STEP_NS, jpeg, recording_path, register_json_channels
 from metis_eval.walking import evaluate as ev
 from metis_eval.walking.observe import boxes_at, walker_camera
 from scenarios import foxglove as fox
@@ -138,10 +138,7 @@ class _WalkWriter:
         self.proto("/tf/scene", viewer.scene_transform(self.origin), 0)
 
     def _register(self) -> dict[str, int]:
-        channels = {}
-        for topic, (name, schema) in WALK_SCHEMAS.items():
-            schema_id = self.writer.register_schema(name=name, encoding="jsonschema", data=schema)
-            channels[topic] = self.writer.register_channel(topic, "json", schema_id)
+        channels = register_json_channels(self.writer, WALK_SCHEMAS)
         scene = register_schema(self.writer, SceneUpdate)
         transform = register_schema(self.writer, FrameTransform)
         image = register_schema(self.writer, CompressedImage)
