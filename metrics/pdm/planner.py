@@ -258,21 +258,30 @@ class _Unroll:
         self.poses[rows, k] = self.path.interpolate(self.x[rows, k])
 
     def _lead_search(self, rows: np.ndarray, k: int) -> None:
-        """NAVSIM's leading-object search at an even step; one record is reused across proposals."""
+        """NAVSIM's leading-object search at an even step; one record is reused across proposals.
+
+        The record carries over from one proposal to the next (a red or absent lead leaves the
+        previous proposal's speed, and the rear length once set stays), as NAVSIM's loop does;
+        only the geometry (every proposal's box against every hit) is computed at once.
+        """
         fc = self.fc
         polygons = fc.polygons(k)
         hits = np.flatnonzero(shapely.intersects(self.corridor, polygons) & ~fc.collided) if len(polygons) else _NONE
         progress = shapely.line_locate_point(self.path.linestring, shapely.points(fc.centroids(k)[hits]))
+        ego_x = self.x[rows, k - 1]
+        is_ahead = progress[None, :] > ego_x[:, None]  # (rows, hits)
+        distances = np.full(is_ahead.shape, np.inf)
+        if is_ahead.any():
+            poses = self.poses[rows, k - 1]
+            states = np.concatenate([poses, np.zeros((len(rows), 8))], axis=1)
+            near = shapely.distance(ego_polygon(states)[:, None], polygons[hits][None, :])
+            distances = np.where(is_ahead, near, np.inf)
         record = np.zeros(3)
-        for j in rows:
-            ego_x = self.x[j, k - 1]
-            ahead = hits[progress > ego_x]
-            if len(ahead):
+        for i, j in enumerate(rows):
+            if is_ahead[i].any():
                 pose = self.poses[j, k - 1]
-                box = ego_polygon(np.array([[pose[0], pose[1], pose[2]] + [0.0] * 8]))[0]
-                distances = shapely.distance(box, polygons[ahead])
-                n = int(ahead[int(np.argmin(distances))])
-                record[0] = ego_x + float(np.min(distances))
+                n = int(hits[int(np.argmin(distances[i]))])
+                record[0] = ego_x[i] + float(np.min(distances[i]))
                 if not fc.is_red[n]:
                     moving = fc.kind[n] != AgentType.STATIC  # static objects stand still
                     record[1] = fc.speed[n] * np.cos(_normalize(fc.heading[n] - pose[2])) if moving else 0.0
