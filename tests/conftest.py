@@ -13,13 +13,26 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_collection_modifyitems(config, items):
-    """Start the files marked ``slow`` first.
+    """Start the slow files first, and keep a file together only where it shares set-up.
 
-    ``pytest -n 2 --dist loadfile`` hands out files in collection order; the slowest (real
-    processes, Ray, training) sit late alphabetically and used to leave one worker running
-    alone at the end. Longest first keeps both busy.
+    ``make test`` runs ``pytest -n 2 --dist loadgroup``: a test in the group of its file goes to
+    the same worker as the rest of the file, so a module-scoped fixture (a scored run, a
+    browser, an import of the real samples) is built once; every other test is handed out on
+    its own, so one worker no longer runs a whole slow file while the other idles. The files
+    marked ``slow`` sit late alphabetically; longest first keeps both workers busy to the end.
     """
+    for item in items:
+        if _shares_module_setup(item):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+def _shares_module_setup(item) -> bool:
+    """Whether the test uses a fixture built once per module (or package) of tests."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(d.scope in ("module", "package") for defs in info.name2fixturedefs.values() for d in defs)
 
 
 @pytest.fixture(scope="session")
@@ -41,5 +54,14 @@ def generated_scenes():
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_reference_cache(tmp_path_factory):
-    """Each test process keeps its reference cache in a temporary directory, never the user's."""
-    os.environ["METIS_EVAL_CACHE"] = str(tmp_path_factory.mktemp("reference-cache"))
+    """The test processes keep their reference cache in a temporary directory, never the user's.
+
+    Both xdist workers share one (the parent of their base temporary directories is the run's):
+    an entry is written to a temporary file and renamed, so a reference built by one worker is
+    read by the other instead of being built twice.
+    """
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    cache = root / "reference-cache"
+    cache.mkdir(exist_ok=True)
+    os.environ["METIS_EVAL_CACHE"] = str(cache)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from agents import BaseAgent, Trajectory, make_agent
 from metis_eval.rollout import RolloutOptions, rollout, run_scenes
 from scenarios.suites import load_suite
+from tests import golden
 
 
 @pytest.fixture(scope="module")
@@ -17,14 +20,21 @@ def mini():
 
 
 @pytest.fixture(scope="module")
-def mean_scores(mini):
+def mean_scores():
+    """Mean EPDMS of the human and constant velocity on mini, from the golden table.
+
+    ``tests/metis_eval/test_golden_*.py`` recompute every row of that table from the live code
+    and fail on a difference of 1e-9, so these are the numbers a rollout gives today, without
+    rolling the same 24 scenes out a second time in each mode.
+    """
+    table = json.loads(golden.PATH.read_text())
     scores = {}
     for mode in ("pseudo", "closed-loop"):
-        options = RolloutOptions(mode=mode, step_scores=False)
         for name in ("human", "constant_velocity"):
-            results = run_scenes(make_agent(name), mini, options)
-            assert all(r.scored for r in results), [r.error for r in results if not r.scored]
-            scores[(name, mode)] = float(np.mean([r.epdms for r in results]))
+            rows = table[f"{name}/{mode}"]
+            assert len(rows) == len(load_suite("mini").scene_ids)
+            assert all(r["outcome"] == "scored" for r in rows.values()), rows
+            scores[(name, mode)] = float(np.mean([r["epdms"] for r in rows.values()]))
     return scores
 
 

@@ -23,7 +23,7 @@ def test_tiny_model_overfits_one_fixed_batch():
     noisy_actions = interpolate(actions, noise_a, s_a)
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=0.0)
     first = last = None
-    for _ in range(150):  # a batch of 4: the action loss falls about 1e7-fold by then (measured)
+    for _ in range(50):  # a batch of 4: the action loss falls about 200-fold by then (measured; 27-fold at 40)
         video_out, action_out = model(noisy, s_v, noisy_actions, s_a, ctx)
         losses = joint_loss(video_out, action_out, latents, noise_v, actions, noise_a, config)
         optimizer.zero_grad()
