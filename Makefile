@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export SDL_VIDEODRIVER := offscreen
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup test demo bench checkpoint ablation real-logs lint format clean
+.PHONY: setup test demo bench checkpoint ablation real-logs lint format clean docs
 
 setup: $(STAMP)
 
@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 
 # --durations=15: every run shows where the test time goes (the suite aims at 5 minutes on 2 cores).
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadfile -q --durations=15
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 
 # The main job: the shipped Metis checkpoint and the baselines on the shipped suites (mini and
 # town-mini, on the CARLA towns) in both modes, the leaderboard (markdown on stdout, HTML
@@ -88,3 +88,8 @@ format: setup
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache
+
+# The documentation site (mkdocs.yml, docs/) into site/; --strict: a broken link, a page missing
+# from the nav or a docstring warning fails the build (tests/test_docs.py builds it the same way).
+docs: setup
+	$(BIN)/mkdocs build --strict --site-dir site

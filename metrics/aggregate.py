@@ -1,6 +1,6 @@
 """Aggregation, separate from the metrics: PDMS, EPDMS, the human filter, two-stage and closed loop.
 
-Every function here is pure arithmetic over sub-score arrays (NAVSIM_SCORING.md 4-5).
+Every function here is pure arithmetic over sub-score arrays, as NAVSIM aggregates them.
 """
 
 from __future__ import annotations

@@ -50,10 +50,11 @@ class ScoringOptions:
     """Choices a scoring call makes.
 
     Attributes:
-        human_filter: ``post_fix`` (default), ``pre_fix`` or ``off`` (NAVSIM_SCORING.md 4.3).
+        human_filter: ``post_fix`` (default), ``pre_fix`` or ``off`` (NAVSIM's human filter, after or
+            before its fix, or none).
         traffic: Traffic policy; None replays the log (overlaps at t = 0 removed).
         lqr: ``navsim`` (default: the velocity-fit matrix NAVSIM v2.2 really builds) or
-            ``corrected`` (the textbook jerk penalty); see NAVSIM_SCORING.md section 10.
+            ``corrected`` (the textbook jerk penalty).
         traffic_mode: The traffic mode's name (``log``, ``navsim-idm``, ``reactive``): the key of
             cached references; None for a policy that is not one of them (nothing is cached).
         cache: Keep what a frame's scoring does not owe to the agent (the reference, the human

@@ -1,7 +1,7 @@
 """Metis configurations: one dataclass, two presets (``tiny`` for a CPU, ``paper`` at 6B).
 
 Everything that differs between the presets is a number here; the code is the same.
-Shapes follow METIS_MODEL.md section 5: a clip is the current front frame plus 8 future frames
+Shapes follow the Metis paper: a clip is the current front frame plus 8 future frames
 at 2 Hz; a causal image codec compresses each frame spatially by ``spatial_stride`` and groups
 of ``temporal_group`` future frames into one latent frame, so 9 frames become ``T' = 3`` latent
 frames; a (1, 2, 2) patch turns each latent frame into ``tokens_per_frame`` tokens.
@@ -14,7 +14,7 @@ import difflib
 from typing import Any
 
 MASKS = ("asymmetric", "joint", "isolated")
-"""Attention mask variants (METIS_MODEL.md 1.2): they differ only in the A->F and F->A blocks."""
+"""Attention mask variants: they differ only in the A->F and F->A blocks."""
 
 TASKS = ("drive", "walk")
 """What the action expert predicts: ``drive``, 8 poses (x, y, heading) 0.5 s apart (NAVSIM);

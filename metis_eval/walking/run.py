@@ -55,9 +55,9 @@ def score_walking(
     walks (:func:`metis_eval.walking.rollout.walk_scenes`) in isolated workers with a results store.
 
     Args:
-        agent: A built walker.
+        agent (agents.walking.BaseWalkAgent): A built walker.
         suite: A walking suite; mode ``open-loop`` (or ``pseudo``) or ``closed-loop``.
-        root: Where generated suites live.
+        root (str | os.PathLike | None): Where generated suites live.
         num_scenes: Only the first scenes.
         step_timeout: Seconds one agent call may take (None: no limit; in-process, a cooperative bound).
 
