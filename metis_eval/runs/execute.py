@@ -90,15 +90,23 @@ def run(
 
     A resumed run skips scored scenes and runs again the ones :func:`scenes_to_rerun` names
     (the harness's failures, repaired scene files; with ``retry_failed`` every failure).
+    Whatever building the agent raises (bad checkpoint, unknown agent) is raised before any
+    scene runs.
 
     Args:
+        config: What to score (agent, suite, mode, traffic, options).
+        execution: How (workers, batch size, backend); default: one isolated worker.
+        run_dir: The run directory (results store, recordings, reports).
         progress: Called with (scenes done, scenes total) whenever rows are committed.
-        agent: A prebuilt agent (default: built from the config; also the early checkpoint check).
+        agent (agents.base.BaseAgent | None): A prebuilt agent (default: built from the config;
+            also the early checkpoint check).
         retry_failed: Also rerun ``agent_error`` and unchanged ``data_error`` rows.
+
+    Returns:
+        The run's rows and summary.
 
     Raises:
         RunLockedError: If another process is running in ``run_dir``.
-        Whatever building the agent raises (bad checkpoint, unknown agent), before any scene runs.
     """
     execution = execution or Execution()
     run_dir = Path(run_dir)
