@@ -19,7 +19,9 @@ def _payloads(run_dir: Path) -> dict[str, list]:
 
 @pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
 def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent):
-    options = (("steps", 2),) if agent == "metis" else ()
+    # Three samples still draw from each scene's own noise stream and pick a medoid, at a quarter
+    # of the default twelve's cost.
+    options = (("steps", 2), ("num_samples", 3)) if agent == "metis" else ()
     # Two scenes: a worker's second scene, a batch of two and a chunk split across workers all
     # occur; the golden tables pin the numbers themselves, run after run.
     config = ScoreConfig(agent=agent, suite="mini", num_scenes=2, traffic="reactive", agent_options=options)
