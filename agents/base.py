@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-from agents.types import Observation, Trajectory
+if TYPE_CHECKING:  # annotations only: the registry imports this module, and must not pay for numpy
+    from agents.types import Observation, Trajectory
 
 SENSORS = frozenset({"camera", "bev", "privileged"})
 """Observation parts an agent may ask for; the environment renders only what is asked."""

@@ -20,6 +20,7 @@ import importlib.util
 import inspect
 import os
 import re
+import sys
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import SENSORS, Agent
+from agents.source_signature import SourceFactory, read_factory
 
 AgentFactory = Callable[..., Agent]
 ENTRY_POINT_GROUP = "metis_eval.agents"
@@ -286,15 +288,31 @@ def describe(factory: AgentFactory, name: str) -> AgentInfo:
         signature = inspect.signature(factory)
     except ValueError:  # no signature to read (a builtin): take whatever is given
         return AgentInfo(name, "", (), open=True)
-    helps = docstring_args(getattr(target, "__doc__", None)) | docstring_args(factory.__doc__)
+    init_doc = getattr(target, "__doc__", None)
+    return _info(name, signature, factory.__doc__, init_doc, getattr(factory, "task", "drive"))
+
+
+def describe_source(source: SourceFactory, name: str) -> AgentInfo:
+    """What :func:`describe` gives for a factory, from the facts read from its source file.
+
+    Args:
+        source: The factory's signature, docstrings and ``task`` (:func:`agents.source_signature.read_factory`).
+        name: How to name the agent.
+    """
+    task = "drive" if source.task is None else source.task
+    return _info(name, source.signature, source.doc, source.init_doc, task)
+
+
+def _info(name: str, signature: inspect.Signature, doc: str | None, init_doc: str | None, task: Any) -> AgentInfo:
+    """An :class:`AgentInfo` from a factory's signature, its docstring, its ``__init__``'s and its task."""
+    helps = docstring_args(init_doc) | docstring_args(doc)
     options, open_ = [], False
     for param in signature.parameters.values():
         if param.kind is param.VAR_KEYWORD:
             open_ = True
         elif param.kind in (param.POSITIONAL_OR_KEYWORD, param.KEYWORD_ONLY):
             options.append(AgentOption(param.name, _kinds(param.annotation), param.default, helps.get(param.name, "")))
-    summary = inspect.cleandoc(factory.__doc__ or "").partition("\n")[0].replace("``", "")
-    task = getattr(factory, "task", "drive")
+    summary = inspect.cleandoc(doc or "").partition("\n")[0].replace("``", "")
     return AgentInfo(name, summary, tuple(options), open_, task if task in ("drive", "walk") else "drive")
 
 
@@ -303,6 +321,7 @@ class AgentRegistry:
 
     def __init__(self) -> None:
         self._factories: dict[str, AgentFactory | str] = {}
+        self._entry_points_loaded = False
 
     def register(self, name: str, factory: AgentFactory | str | None = None):
         """Register ``factory`` as ``name`` (usable as a decorator).
@@ -350,8 +369,30 @@ class AgentRegistry:
         return target
 
     def describe(self, spec: str) -> AgentInfo:
-        """The agent's summary and options (see :func:`describe`)."""
+        """The agent's summary and options (see :func:`describe`).
+
+        An agent registered as ``"module:attribute"`` whose module is not imported yet is read
+        from its source file (:func:`agents.source_signature.read_factory`), so ``agents list``
+        does not import torch or the scorer; one whose source does not settle its options (a
+        decorator, a computed default, ...) is imported and inspected.
+        """
+        source = self._source(spec)
+        if source is not None:
+            return describe_source(source, spec)
         return describe(self.factory(spec), spec)
+
+    def _source(self, spec: str) -> SourceFactory | None:
+        """The facts of a registered ``"module:attribute"`` from its source; None if imported or unreadable."""
+        if ":" in spec and spec.split(":", 1)[0].endswith(".py"):
+            return None  # a file spec: loading it is how its errors are reported
+        self._load_entry_points()
+        target = self._factories.get(spec)
+        if not isinstance(target, str):
+            return None  # unknown (factory() says so with close matches) or already imported
+        module, _, attribute = target.partition(":")
+        if module in sys.modules:
+            return None  # imported already: the live object costs nothing
+        return read_factory(module, attribute)
 
     def make(self, spec: str, **options: Any) -> Agent:
         """Build an agent from a name or ``file.py:ClassName``, its options checked first.
@@ -367,9 +408,17 @@ class AgentRegistry:
         return agent
 
     def _load_entry_points(self) -> None:
+        """Add the agents of the ``metis_eval.agents`` entry-point group, once per process.
+
+        Scanning the installed distributions costs about 0.1 s, and ``agents list`` would scan
+        them once per agent; what is installed does not change while a command runs.
+        """
+        if self._entry_points_loaded:
+            return
         for point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
             if point.name not in self._factories:
                 self._factories[point.name] = point.load()
+        self._entry_points_loaded = True  # only after every point loaded: a failed load is retried
 
 
 def _load_from_file(spec: str) -> AgentFactory:

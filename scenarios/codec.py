@@ -20,7 +20,8 @@ from scenarios.validation import ValidationError, describe
 
 def require(data: Mapping[str, Any], key: str, field: str) -> Any:
     """Return ``data[key]`` or raise a :class:`ValidationError` naming ``field``."""
-    if not isinstance(data, Mapping):
+    # a dict (what JSON decodes to) skips the ABC check: decoding a scene asks some 2,000 times
+    if type(data) is not dict and not isinstance(data, Mapping):
         raise ValidationError(field.rsplit(".", 1)[0], "an object", describe(data))
     if key not in data:
         raise ValidationError(f"{field}", "a value", "the field is missing")
@@ -40,8 +41,20 @@ def as_array(value: Any, dtype: type, field: str, shape: tuple[int | None, ...] 
     return array
 
 
+_PLAIN_NUMBERS = frozenset({int, float})
+
+
 def _has_non_number(value: Any) -> bool:
+    """Whether nested lists hold anything but numbers (a bool is not one).
+
+    A list of plain ``int`` and ``float`` (what JSON decodes to) is answered from its set of
+    element types, in C: decoding a scene checks some 20,000 such lists, and the element-wise
+    check was a third of the time it takes to read one. Any other list is checked element by
+    element (a number type's subclass, such as ``numpy.float64``, is a number).
+    """
     if isinstance(value, list):
+        if set(map(type, value)) <= _PLAIN_NUMBERS:
+            return False
         return any(_has_non_number(v) for v in value)
     return isinstance(value, bool) or not isinstance(value, int | float)
 
@@ -282,11 +295,10 @@ def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]],
         if not isinstance(step, int) or not 0 <= step < num_steps:
             raise ValidationError(f"{field}.step", f"an integer in [0, {num_steps})", describe(step))
         step_ids = require(message, "ids", f"{field}.ids")
-        rows = []
-        for agent_id in step_ids:
-            if agent_id not in index:
-                raise ValidationError(f"{field}.ids", "ids listed in /scenario/agents", repr(agent_id))
-            rows.append(index[agent_id])
+        try:
+            rows = [index[agent_id] for agent_id in step_ids]
+        except KeyError as err:  # the first id not listed
+            raise ValidationError(f"{field}.ids", "ids listed in /scenario/agents", repr(err.args[0])) from None
         valid[rows, step] = True
         for name, values in arrays.items():
             column = as_array(require(message, name, f"{field}.{name}"), np.float64, f"{field}.{name}")

@@ -10,19 +10,23 @@ into ``$METIS_EVAL_DATA`` (default ``./generated/scenarios``).
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import difflib
 import hashlib
 import json
-import multiprocessing
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from scenarios.mcap_io import FORMAT_VERSION, read_scenario, write_scenario
-from scenarios.scenario import Scenario
 from scenarios.types import DRIVING_TYPES, WALKING_TYPES, ScenarioType
+
+if TYPE_CHECKING:
+    from scenarios.scenario import Scenario
+
+# The MCAP reader and writer (numpy, mcap, protobuf) and the process pool are imported where
+# scenes are read, written or generated: listing suites and reading manifests (`metis-eval
+# scenarios list`) needs none of them.
 
 SHIPPED_ROOT = Path(__file__).parent / "data"
 MAX_ATTEMPTS = 60
@@ -302,6 +306,7 @@ def _attempt(spec: SuiteSpec, index: int, attempt: int, seed: int) -> tuple[Scen
 
 def _generate_one(spec: SuiteSpec, index: int, out: Path) -> SceneRecord:
     from scenarios.generation.generate import SceneRejected
+    from scenarios.mcap_io import write_scenario
     from scenarios.walking.scenes import WalkRejected
 
     rejected = []
@@ -391,6 +396,9 @@ def generate_suite(
             if progress:
                 progress(records[-1])
     else:
+        import concurrent.futures
+        import multiprocessing
+
         context = multiprocessing.get_context("spawn")  # fork in a threaded parent can deadlock its child
         with concurrent.futures.ProcessPoolExecutor(
             max_workers=workers, initializer=_pin_threads, mp_context=context
@@ -407,6 +415,7 @@ def generate_suite(
 def write_manifest(spec: SuiteSpec, records: list[SceneRecord], root: Path) -> Path:
     """Write ``manifest.json`` (deterministic: no timestamps, sorted rows)."""
     from scenarios.generation.generate import GENERATOR_VERSION
+    from scenarios.mcap_io import FORMAT_VERSION
 
     manifest = {
         "suite": spec.name,
@@ -466,6 +475,8 @@ class Suite:
 
     def load(self, scene_id: str) -> Scenario:
         """Read a scene and check it against the manifest's content hash."""
+        from scenarios.mcap_io import read_scenario
+
         scenario = read_scenario(self.path(scene_id))
         if scenario.content_hash != self.row(scene_id)["content_hash"]:
             raise ValueError(f"{self.path(scene_id)}: content hash differs from {self.root / 'manifest.json'}")

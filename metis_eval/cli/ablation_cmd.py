@@ -39,8 +39,8 @@ def ablation(
     except (ValueError, KeyError, OSError, RuntimeError) as err:
         fail(message_of(err))
     typer.echo((plan.out / "ablation.md").read_text())
-    console.print(Text(f"wrote {plan.out / 'ablation.md'}, {plan.out / 'ablation.json'}, {plan.out / 'scores'}"))
+    console().print(Text(f"wrote {plan.out / 'ablation.md'}, {plan.out / 'ablation.json'}, {plan.out / 'scores'}"))
 
 
 def _echo(line: str) -> None:
-    console.print(Text(line))  # as text: variant names and paths are data, not markup
+    console().print(Text(line))  # as text: variant names and paths are data, not markup

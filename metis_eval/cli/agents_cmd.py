@@ -9,15 +9,12 @@ Metis agent's signature imports torch, which ``metis-eval --help`` must not pay 
 from __future__ import annotations
 
 import json
-import sys
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.table import Table
-from rich.text import Text
 
 from metis_eval.cli.errors import FormatOption, fail, message_of, print_json
+from metis_eval.cli.plain import columns
 
 if TYPE_CHECKING:
     from agents.registry import AgentInfo
@@ -58,9 +55,7 @@ def _print(infos: list[AgentInfo], format: str, one: bool = False) -> None:
         data = [_as_json(info) for info in infos]
         print_json(data[0] if one else data)
         return
-    out = Console(width=None if sys.stdout.isatty() else 160)
-    for info in infos:
-        out.print(_table(info))
+    typer.echo("\n\n".join(_table(info) for info in infos))
 
 
 def _as_json(info: AgentInfo) -> dict[str, Any]:
@@ -82,17 +77,13 @@ def _as_json(info: AgentInfo) -> dict[str, Any]:
     return {"name": info.name, "summary": info.summary, "options": options, "takes_other_options": info.open}
 
 
-def _table(info: AgentInfo) -> Table | Text:
-    """One agent: its options' name, type, default and help (text from code is never read as markup)."""
+def _table(info: AgentInfo) -> str:
+    """One agent: its name and summary, then its options' name, type, default and help."""
     from agents.registry import REQUIRED, shown
 
-    title = Text.assemble((info.name, "bold"), f": {info.summary}" if info.summary else "")
+    title = f"{info.name}: {info.summary}" if info.summary else info.name
     if not info.options:
-        return Text.assemble(title, " (no options)")
-    table = Table("option", "type", "default", "help", title=title, title_justify="left")
-    for option in info.options:
-        default = "(required)" if option.default is REQUIRED else shown(option.default)
-        table.add_row(Text(option.name), Text(option.type), Text(default), Text(option.help))
-    if info.open:
-        table.caption = "also passes on options it does not list"
-    return table
+        return f"{title} (no options)"
+    rows = [(o.name, o.type, "(required)" if o.default is REQUIRED else shown(o.default), o.help) for o in info.options]
+    table = columns(("option", "type", "default", "help"), rows, title=title)
+    return f"{table}\n(also passes on options it does not list)" if info.open else table

@@ -12,21 +12,30 @@ reading stdout always gets exactly one JSON document.
 from __future__ import annotations
 
 import contextvars
+import functools
 import json
 import os
 import re
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
-from rich.console import Console
-from rich.text import Text
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
 
 # The one stderr console of the CLI: progress bars and error lines share it, so an error printed
 # while a bar is live lands above the bar instead of being overdrawn by it.
-console = Console(stderr=True, soft_wrap=True)
+@functools.cache
+def console() -> Console:
+    """The CLI's stderr console, made on first use (rich is imported then: a list command needs none)."""
+    from rich.console import Console
+
+    return Console(stderr=True, soft_wrap=True)
+
 
 SIM_ERROR = "sim_error"
 
@@ -70,7 +79,9 @@ def _folded(message: str) -> str:
 
 def error_line(message: str) -> None:
     """Print ``error: <message>`` on stderr as exactly one line (newlines in the message are folded)."""
-    console.print(Text.assemble(("error:", "bold red"), " ", _folded(message)))
+    from rich.text import Text
+
+    console().print(Text.assemble(("error:", "bold red"), " ", _folded(message)))
 
 
 def fail(message: str, code: int = 2) -> NoReturn:

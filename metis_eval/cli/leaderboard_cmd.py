@@ -39,7 +39,7 @@ def leaderboard(
     check_out_dir(board.out, f"--out {board.out}" if out is not None else f"{config}: out {board.out}")
     cells, paths = _run(board, config, retry_failed)
     typer.echo(paths["md"].read_text())
-    console.print(Text("wrote " + ", ".join(str(p) for p in paths.values())))
+    console().print(Text("wrote " + ", ".join(str(p) for p in paths.values())))
     _exit(cells)
 
 
@@ -47,7 +47,7 @@ def leaderboard(
 def cell_progress() -> Iterator[Callable[[str, int, int], None]]:
     """A cell-progress callback: a bar per cell on a terminal, a line per finished cell in a log file."""
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
+    with Progress(*columns, console=console(), transient=not sys.stderr.isatty()) as bar:
         tasks: dict[str, int] = {}
 
         def progress(label: str, done: int, total: int) -> None:
@@ -55,7 +55,7 @@ def cell_progress() -> Iterator[Callable[[str, int, int], None]]:
                 tasks[label] = bar.add_task(escape(label), total=total)  # entry names are data, not markup
             bar.update(tasks[label], completed=done, total=total)
             if not sys.stderr.isatty() and done == total:
-                console.print(Text(f"done: {label} ({total} scenes)"))
+                console().print(Text(f"done: {label} ({total} scenes)"))
 
         yield progress
 
@@ -73,7 +73,7 @@ def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dic
         with contextlib.suppress(FileNotFoundError, KeyError, ValueError):  # a missing suite fails its cell below
             warning = traffic_warning(cell)
             if warning:
-                console.print(Text(warning, style="yellow"))
+                console().print(Text(warning, style="yellow"))
     with cell_progress() as progress:
         try:
             return run_leaderboard(board, progress, retry_failed=retry_failed)

@@ -17,39 +17,33 @@ import os
 
 import typer
 
-from metis_eval import __version__
-from metis_eval.cli import (
-    ablation_cmd,
-    agents_cmd,
-    leaderboard_cmd,
-    replay_cmd,
-    report_cmd,
-    scenarios_cmd,
-    score_cmd,
-    train_cmd,
-)
+from metis_eval.cli.lazy import LazyGroup
 
+# The subcommands live in metis_eval.cli.lazy.COMMANDS and are imported only when one runs, so
+# --help answers without importing any of them. Its help is click's plain text (rich_markup_mode
+# None): typer's rich help would import rich for the one screen that must answer at once; each
+# subcommand's own --help keeps rich's panels.
 app = typer.Typer(
     name="metis-eval",
+    cls=LazyGroup,
     help="NAVSIM-style closed-loop driving evaluation with the Metis world-action model.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
-app.add_typer(scenarios_cmd.app, name="scenarios")
-app.add_typer(agents_cmd.app, name="agents")
-app.command("train")(train_cmd.train)
-app.command("score")(score_cmd.score)
-app.command("verify")(score_cmd.verify)
-app.command("replay")(replay_cmd.replay)
-app.command("leaderboard")(leaderboard_cmd.leaderboard)
-app.command("report")(report_cmd.report)
-app.command("ablation")(ablation_cmd.ablation)
+
+
+@app.callback()
+def _root() -> None:
+    """NAVSIM-style closed-loop driving evaluation with the Metis world-action model."""
 
 
 @app.command()
 def version() -> None:
     """Print the evaluator version."""
+    from metis_eval import __version__  # read from the package metadata: only this command needs it
+
     typer.echo(__version__)
 
 

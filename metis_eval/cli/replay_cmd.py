@@ -209,8 +209,6 @@ def _print(summary: dict[str, Any]) -> None:
             out.print(Text(f"rescore: {len(found['differences'])} difference(s); first: {first}", "red"))
     if "render" in summary:
         out.print(Text(f"wrote {summary['render']}"))
-    if "render" in summary:
-        out.print(Text(f"wrote {summary['render']}"))
 
 
 def _print_tables(out: Console, summary: dict[str, Any]) -> None:
@@ -235,7 +233,7 @@ def _render(recording: Recording, path: Path) -> None:
     from metis_eval.recording.render import render
 
     columns = (TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
+    with Progress(*columns, console=console(), transient=True) as bar:
         task = bar.add_task("render", total=None)
         try:
             render(recording, path, progress=lambda done, total: bar.update(task, completed=done, total=total))

@@ -27,4 +27,4 @@ def report(
         path = write_run_report(run_dir, force=force)
     except (ValueError, OSError, sqlite3.Error) as err:
         fail(message_of(err))
-    console.print(Text(f"report: {path}"))
+    console().print(Text(f"report: {path}"))

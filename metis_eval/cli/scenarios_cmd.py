@@ -1,30 +1,35 @@
 """``metis-eval scenarios``: generate, list and show scenario suites.
 
-Only ``scenarios.suites`` (manifests, paths) is imported here; the generator, the scorer and the
-plotting code are imported inside the commands that use them, so ``scenarios list`` stays fast.
+Neither ``scenarios`` nor rich is imported at the top: the ``scenarios`` package pulls in
+numpy, and rich's import is a third of ``scenarios list``'s time (its tables are plain text,
+:mod:`metis_eval.cli.plain`). ``scenarios.suites`` (manifests, paths) is imported inside every
+command, rich in the commands that draw with it, and the generator, the scorer and the plotting
+code only inside the commands that use them.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
-from rich.text import Text
 
 from metis_eval.cli.errors import FormatOption, console, error_line, fail, message_of, one_of, print_json
-from scenarios import suites
+from metis_eval.cli.plain import columns
+
+if TYPE_CHECKING:
+    from rich.text import Text
+
+    from scenarios.suites import Suite
 
 app = typer.Typer(help="Generate, list and inspect scenario suites.", no_args_is_help=True)
 
 
 def _cells(*values: object) -> list[Text]:
     """Table cells from data (names, ids, descriptions): plain text, never parsed as markup."""
+    from rich.text import Text
+
     return [Text(str(v)) for v in values]
 
 
@@ -39,25 +44,23 @@ def generate(
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
 ) -> None:
     """Generate a suite: scenes as MCAP files plus manifest.json, with a progress bar."""
+    from rich.markup import escape
+    from rich.text import Text
+
+    from scenarios import suites
+
     try:
         spec = suites.suite_spec(suite)
     except KeyError as err:
         fail(message_of(err))  # it names the suite and the known ones
     total = num or spec.num_scenes
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, console=console) as bar:
+    with _progress(remaining=True) as bar:
         task = bar.add_task(escape(f"generating {suite}"), total=total)
         manifest = suites.generate_suite(
             suite, num_scenes=total, seed=seed, out=out, workers=workers, progress=lambda record: bar.advance(task)
         )
     data = json.loads(manifest.read_text())
-    console.print(
+    console().print(
         Text.assemble(
             (f"wrote {data['num_scenes']} scenes", "green"),
             f" to {manifest.parent} ({sum(r['bytes'] for r in data['scenes']) / 1e6:.1f} MB); "
@@ -91,6 +94,7 @@ def import_(
     Every file that cannot be imported is named with its reason (and kept in the manifest); the
     others import all the same.
     """
+    from scenarios import suites
     from scenarios.importers import FORMATS
     from scenarios.importers.convert import ImportOptions
     from scenarios.importers.suite import check_suite_name, import_suite
@@ -126,6 +130,8 @@ def import_(
 
 def _convert(format: str, dataset: str, path: Path, py123d_root: Path) -> Path:
     """Run py123d's conversion of ``path`` (the dataset's own layout) into ``py123d_root``."""
+    from rich.text import Text
+
     if format != "py123d":
         fail(f"--convert {dataset}: only --format py123d converts first (the other formats are read as they are)")
     from scenarios.importers.py123d_logs import CONVERTIBLE, convert_dataset
@@ -136,7 +142,7 @@ def _convert(format: str, dataset: str, path: Path, py123d_root: Path) -> Path:
             f"--convert {dataset}: expected {one_of(list(CONVERTIBLE))} (others: run py123d-conversion, see the README)"
         )
     try:
-        with console.status(Text(f"converting {path} with py123d into {py123d_root}")):
+        with console().status(Text(f"converting {path} with py123d into {py123d_root}")):
             failures = convert_dataset(dataset, path, py123d_root)
     except (TownsUnavailable, FileNotFoundError) as err:
         fail(message_of(err))
@@ -145,12 +151,26 @@ def _convert(format: str, dataset: str, path: Path, py123d_root: Path) -> Path:
     return py123d_root
 
 
+def _progress(remaining: bool = False):
+    """A progress bar on the CLI's stderr console: description, bar, done of total, time (and time left)."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    return Progress(*columns, *([TimeRemainingColumn()] if remaining else []), console=console())
+
+
 class _ImportProgress:
     """A progress bar over the files of an import; each failed file prints one line above it."""
 
     def __init__(self, suite: str) -> None:
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-        self.bar = Progress(*columns, console=console)
+        self.bar = _progress()
         self.suite = suite
         self.task = None
 
@@ -162,6 +182,8 @@ class _ImportProgress:
         self.bar.__exit__(*exc)
 
     def _start(self, total: int) -> None:
+        from rich.markup import escape
+
         self.task = self.bar.add_task(escape(f"importing {self.suite}"), total=total)
 
     def _done(self, result) -> None:
@@ -175,11 +197,13 @@ def _count(n: int, noun: str) -> str:
 
 
 def _print_import(manifest_path: Path) -> None:
+    from rich.text import Text
+
     data = json.loads(manifest_path.read_text())
     source = data["source"]
     two = sum(1 for row in data["scenes"] if row["stages"] == 2)
     logs = _count(source["files"], f"{source['format']} log")
-    console.print(
+    console().print(
         Text.assemble(
             (f"wrote {_count(data['num_scenes'], 'scene')}", "green"),
             f" ({two} with two stages) from {source['imported']} of {logs} to {manifest_path.parent}",
@@ -187,7 +211,7 @@ def _print_import(manifest_path: Path) -> None:
     )
     if source["failed"]:
         failed = _count(len(source["failed"]), "file")
-        console.print(Text(f"{failed} could not be imported; each is named above and in the manifest"))
+        console().print(Text(f"{failed} could not be imported; each is named above and in the manifest"))
     if data["num_scenes"] == 0:
         fail("no scene was imported", code=1)
 
@@ -196,6 +220,7 @@ def _warm_chunk(suite: str, root: str | None, scene_ids: list[str], protocol: st
     """Warm the reference cache for some scenes of a suite (runs in a worker process)."""
     from metrics.cache import warm
     from metrics.options import ScoringOptions
+    from scenarios import suites
 
     loaded = suites.load_suite(suite, root)
     options = ScoringOptions.for_traffic(traffic, lqr=lqr)
@@ -220,9 +245,13 @@ def cache(
     import concurrent.futures
     import multiprocessing
 
+    from rich.markup import escape
+    from rich.text import Text
+
     from metrics.cache import cache_root
     from metrics.protocols import PROTOCOLS
     from metrics.traffic import TRAFFIC_MODES
+    from scenarios import suites
 
     if protocol is not None and protocol not in PROTOCOLS:
         fail(f"--protocol {protocol}: expected {one_of(PROTOCOLS)}")
@@ -236,9 +265,8 @@ def cache(
     args = (suite, str(root) if root else None, protocol or default_protocol, traffic or default_traffic, lqr)
     ids = loaded.scene_ids
     chunks = [ids[i : i + 8] for i in range(0, len(ids), 8)]
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     entries = 0
-    with Progress(*columns, console=console) as bar:
+    with _progress() as bar:
         task = bar.add_task(escape(f"references for {suite}"), total=len(ids))
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
@@ -246,7 +274,9 @@ def cache(
             for done in concurrent.futures.as_completed(futures):
                 entries += done.result()
                 bar.advance(task, futures[done])
-    console.print(Text.assemble((f"{entries} references ready", "green"), f" for {len(ids)} scenes in {cache_root()}"))
+    console().print(
+        Text.assemble((f"{entries} references ready", "green"), f" for {len(ids)} scenes in {cache_root()}")
+    )
 
 
 @app.command("list")
@@ -256,19 +286,18 @@ def list_(
     format: FormatOption = "table",
 ) -> None:
     """List suites, or the scenes of one suite (id, type, family, agents, variants)."""
+    from scenarios import suites
+
     if suite is None:
         rows = [_suite_row(name, root) for name in suites.SUITES]
         rows += [_imported_row(name, root) for name in suites.imported_suites(root)]
         if format == "json":
             print_json(rows)
             return
-        table = Table("suite", "scenes", "available", "default protocol", "default traffic", "description")
-        for row in rows:
-            available = "yes" if row["available"] else "no"
-            table.add_row(
-                *_cells(row["suite"], row["num_scenes"], available, row["protocol"], row["traffic"], row["description"])
-            )
-        Console().print(table)
+        header = ("suite", "scenes", "available", "default protocol", "default traffic", "description")
+        keys = ("suite", "num_scenes", "available", "protocol", "traffic", "description")
+        shown = [[("yes" if row[k] else "no") if k == "available" else row[k] for k in keys] for row in rows]
+        typer.echo(columns(header, shown))
         return
     loaded = _load(suite, root)
     scenes = [
@@ -279,17 +308,15 @@ def list_(
     if format == "json":
         print_json(scenes)
         return
-    title = Text(f"{suite} ({len(scenes)} scenes)")
-    table = Table("id", "type", "family", "agents", "variants", "hash", title=title)
-    for row in scenes:
-        table.add_row(
-            *_cells(row["id"], row["type"], row["family"], row["num_agents"], row["num_variants"]),
-            Text(row["content_hash"][:12]),
-        )
-    Console().print(table)
+    keys = ("id", "type", "family", "num_agents", "num_variants")
+    shown = [[*(row[k] for k in keys), row["content_hash"][:12]] for row in scenes]
+    header = ("id", "type", "family", "agents", "variants", "hash")
+    typer.echo(columns(header, shown, title=f"{suite} ({len(scenes)} scenes)"))
 
 
 def _suite_row(name: str, root: Path | None) -> dict:
+    from scenarios import suites
+
     spec = suites.SUITES[name]
     available = (suites.suite_dir(name, root) / "manifest.json").exists()
     return {
@@ -303,6 +330,8 @@ def _suite_row(name: str, root: Path | None) -> dict:
 
 
 def _imported_row(name: str, root: Path | None) -> dict:
+    from scenarios import suites
+
     manifest = suites.load_suite(name, root if root is not None else suites.data_root()).manifest
     return {
         "suite": name,
@@ -314,7 +343,9 @@ def _imported_row(name: str, root: Path | None) -> dict:
     }
 
 
-def _load(suite: str, root: Path | None) -> suites.Suite:
+def _load(suite: str, root: Path | None) -> Suite:
+    from scenarios import suites
+
     try:
         return suites.load_suite(suite, root)
     except KeyError as err:
@@ -333,6 +364,11 @@ def show(
     format: FormatOption = "table",
 ) -> None:
     """Summarise one scene; optionally draw it."""
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
+    from scenarios import suites
     from scenarios.mcap_io import read_scenario
     from scenarios.mcap_util import McapFileError
 
@@ -355,7 +391,7 @@ def show(
     if png is not None:
         from scenarios.plotting import plot_scenario
 
-        console.print(Text(f"wrote {plot_scenario(scenario, png)}"))
+        console().print(Text(f"wrote {plot_scenario(scenario, png)}"))
 
 
 def scene_summary(scenario) -> dict:

@@ -137,7 +137,7 @@ def score(
     result = execute(config, execution, run_dir, build_agent(config, execution.threads), retry_failed)
     from metis_eval.report import after_run  # lazily: the report's imports are not start-up's
 
-    console.print(Text(after_run(run_dir)))  # stderr: the rows are safe, a failed page is one line
+    console().print(Text(after_run(run_dir)))  # stderr: the rows are safe, a failed page is one line
     report(result, config, format, f"{agent} on {suite} ({config.label})")
 
 
@@ -231,7 +231,7 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None
     except (FileNotFoundError, KeyError, ValueError) as err:
         fail(message_of(err))
     if warning:
-        console.print(Text(warning, style="yellow"))
+        console().print(Text(warning, style="yellow"))
     columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -241,7 +241,7 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None
         TimeRemainingColumn(),
     )
     start = time.perf_counter()
-    with Progress(*columns, console=console, transient=not sys.stderr.isatty()) as bar:
+    with Progress(*columns, console=console(), transient=not sys.stderr.isatty()) as bar:
         # the description is rendered as markup: an agent path may hold brackets
         task = bar.add_task(escape(f"{config.agent} {config.suite} {config.mode}"), total=None, rate="")
         first: list[int] = []
@@ -257,10 +257,10 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None
         except (ValueError, KeyError, OSError, RuntimeError) as err:
             fail(message_of(err))
     if result.skipped:
-        console.print(Text(f"resumed: {result.skipped} scenes were already in {run_dir}"))
+        console().print(Text(f"resumed: {result.skipped} scenes were already in {run_dir}"))
     if result.retried:
-        console.print(Text(f"retried: {result.retried} scenes that had failed"))
-    console.print(Text(f"rows and recordings in {run_dir}"))
+        console().print(Text(f"retried: {result.retried} scenes that had failed"))
+    console().print(Text(f"rows and recordings in {run_dir}"))
     return result
 
 

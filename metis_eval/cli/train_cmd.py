@@ -196,7 +196,7 @@ def _print_saved(out: Path, meta: dict) -> None:
     losses = (
         f"loss {meta['final_loss']:.4f} (action {meta['final_action_loss']:.4f}, video {meta['final_video_loss']:.4f})"
     )
-    console.print(Text.assemble(("saved", "green"), f" {out} in {meta['wall_time_s']:.0f} s: {losses}"))
+    console().print(Text.assemble(("saved", "green"), f" {out} in {meta['wall_time_s']:.0f} s: {losses}"))
 
 
 def _progress_reporter(bar: Progress):
@@ -209,8 +209,8 @@ def _progress_reporter(bar: Progress):
         if step % 10 == 0 or step == total:
             info = " ".join(f"{k} {v:.4f}" for k, v in metrics.items())
             bar.update(tasks[phase], completed=step, info=info)
-            if not console.is_terminal and (step % 100 == 0 or step == total):
-                console.print(f"{phase} step {step}/{total}: {info}")  # a log file gets plain lines
+            if not console().is_terminal and (step % 100 == 0 or step == total):
+                console().print(f"{phase} step {step}/{total}: {info}")  # a log file gets plain lines
 
     return on_progress
 
@@ -251,7 +251,7 @@ def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int, 
         )
         bar.update(task, completed=count)
     if not quiet:
-        console.print(Text(f"{len(data)} samples from {count} scenes (cache key {key})"))
+        console().print(Text(f"{len(data)} samples from {count} scenes (cache key {key})"))
     return data, key
 
 
@@ -263,6 +263,6 @@ def _bar(show: bool = True) -> Progress:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         TextColumn("{task.fields[info]}"),
-        console=console,
+        console=console(),
         disable=not show,  # other ranks of a torchrun job stay quiet
     )

@@ -110,7 +110,9 @@ def test_a_comma_followed_by_a_key_starts_another_option(reporting_agent, tmp_pa
 def test_agents_show_prints_types_defaults_and_help():
     result = cli("agents", "show", "metis")
     assert result.exit_code == 0, result.output
-    rows = {line.split()[1]: line for line in result.stdout.splitlines() if line.startswith("│ ")}
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("metis: ") and lines[1].split() == ["option", "type", "default", "help"]
+    rows = {line.split()[0]: line for line in lines[2:]}
     assert "int" in rows["steps"] and "5" in rows["steps"] and "Euler denoising steps" in rows["steps"]
     assert "bool" in rows["with_video"] and "false" in rows["with_video"]
     assert "path | none" in rows["checkpoint"]
