@@ -37,7 +37,7 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
+import weakref
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from scenarios.mcap_util import (
     LazyChannels,
     McapFileError,
     RawMessage,
+    check_container,
     json_bytes,
     json_schema,
     new_writer,
@@ -208,15 +209,27 @@ def scenario_bytes(scenario: Scenario) -> bytes:
     return stream.getvalue()
 
 
+# The bytes each scenario read from a log came from, for as long as that scenario lives. A
+# recording carries its scene's log: attaching the file it was read from, byte for byte, costs
+# nothing, while encoding it again costs most of a recording's start (0.63 s of 0.67 s on a town
+# scene). Keyed by the object (Scenario hashes by identity), so a scenario derived from it
+# (dataclasses.replace) is encoded afresh.
+_SOURCE_BYTES: weakref.WeakKeyDictionary[Scenario, bytes] = weakref.WeakKeyDictionary()
+
+
+def source_bytes(scenario: Scenario) -> bytes:
+    """The log ``scenario`` was read from, byte for byte; one built in memory is encoded.
+
+    Either way the bytes read back (:func:`read_scenario_bytes`) as a scenario with the same
+    content hash. Rewriting a log in the current layout is :func:`scenario_bytes`.
+    """
+    data = _SOURCE_BYTES.get(scenario)
+    return scenario_bytes(scenario) if data is None else data
+
+
 def read_scenario_bytes(data: bytes, name: str) -> Scenario:
     """Read a scenario log held in memory (e.g. embedded in a recording); ``name`` labels errors."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "scenario.mcap"
-        path.write_bytes(data)
-        try:
-            return read_scenario(path)
-        except McapFileError as err:
-            raise McapFileError(name, err.problem) from None
+    return _read(name, data)
 
 
 def _write(scenario: Scenario, stream) -> None:
@@ -304,7 +317,17 @@ def read_scenario(path: str | os.PathLike) -> Scenario:
         McapFileError: If the file is missing, empty, not MCAP, truncated, not a scenario log,
             violates the schema, or its content hash does not match its header.
     """
-    topics, messages = read_all_strict(path)
+    check_container(path)
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise McapFileError(path, f"cannot be read ({type(err).__name__}: {err})") from None
+    return _read(path, data)
+
+
+def _read(path: str | os.PathLike, data: bytes) -> Scenario:
+    """The scenario in ``data`` (a log's bytes), checked and validated; ``path`` names it in errors."""
+    topics, messages = read_all_strict(path, data)
     _check_topics(path, topics)
     by_topic: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for message in messages:
@@ -322,6 +345,7 @@ def read_scenario(path: str | os.PathLike) -> Scenario:
             f"content hash mismatch: header says {header['content_hash'][:12]}, "
             f"data hashes to {scenario.content_hash[:12]}",
         )
+    _SOURCE_BYTES[scenario] = data
     return scenario
 
 
@@ -408,5 +432,6 @@ __all__ = [
     "read_scenario",
     "read_scenario_bytes",
     "scenario_bytes",
+    "source_bytes",
     "write_scenario",
 ]

@@ -11,6 +11,7 @@ is declared when its first message is written, so no file lists a channel it nev
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from collections.abc import Iterator, Mapping
@@ -127,8 +128,12 @@ class LazyChannels:
         raise KeyError(f"no channel is defined for topic {topic!r}")
 
 
-def check_container(path: str | os.PathLike) -> int:
+def check_container(path: str | os.PathLike, data: bytes | None = None) -> int:
     """Reject empty, foreign and truncated files before the mcap reader sees them.
+
+    Args:
+        path: The file (named in errors).
+        data: The file's bytes when already read; otherwise the file is read.
 
     Returns:
         The file size in bytes.
@@ -137,22 +142,31 @@ def check_container(path: str | os.PathLike) -> int:
         McapFileError: If the file is missing, empty, not MCAP, or has no footer.
     """
     path = Path(path)
-    if not path.exists():
-        raise McapFileError(path, "no such file")
-    size = path.stat().st_size
+    if data is None:
+        if not path.exists():
+            raise McapFileError(path, "no such file")
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            f.seek(max(size - len(MCAP_MAGIC), 0))
+            tail = f.read()
+    else:
+        size, head, tail = len(data), data[: len(MCAP_MAGIC)], data[-len(MCAP_MAGIC) :]
+    _check_ends(path, size, head, tail)
+    return size
+
+
+def _check_ends(path: Path, size: int, head: bytes, tail: bytes) -> None:
+    """The checks of :func:`check_container` on a file's size, first and last bytes."""
     if size == 0:
         raise McapFileError(path, "empty file (0 bytes); was the writer killed before its first flush?")
-    with path.open("rb") as f:
-        head = f.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:
-            raise McapFileError(path, f"not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)")
-        if size < 2 * len(MCAP_MAGIC):
-            raise McapFileError(path, f"truncated MCAP file ({size} bytes, no footer)", truncated=True)
-        f.seek(size - len(MCAP_MAGIC))
-        if f.read() != MCAP_MAGIC:
-            problem = f"truncated MCAP file ({size} bytes): it does not end with the footer magic"
-            raise McapFileError(path, problem, truncated=True)
-    return size
+    if head != MCAP_MAGIC:
+        raise McapFileError(path, f"not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)")
+    if size < 2 * len(MCAP_MAGIC):
+        raise McapFileError(path, f"truncated MCAP file ({size} bytes, no footer)", truncated=True)
+    if tail != MCAP_MAGIC:
+        problem = f"truncated MCAP file ({size} bytes): it does not end with the footer magic"
+        raise McapFileError(path, problem, truncated=True)
 
 
 @dataclass(frozen=True)
@@ -165,8 +179,12 @@ class RawMessage:
     data: bytes
 
 
-def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMessage]]:
+def read_all_strict(path: str | os.PathLike, data: bytes | None = None) -> tuple[dict[str, str], list[RawMessage]]:
     """Read every message of a complete MCAP file in log-time order.
+
+    Args:
+        path: The file (named in errors).
+        data: The file's bytes when already in memory; otherwise the file is read.
 
     Returns:
         (topic -> schema name, messages).
@@ -174,9 +192,9 @@ def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMe
     Raises:
         McapFileError: On any container-level damage.
     """
-    check_container(path)
+    check_container(path, data)
     try:
-        with Path(path).open("rb") as f:
+        with Path(path).open("rb") if data is None else io.BytesIO(data) as f:
             reader = SeekingReader(f)
             summary = reader.get_summary()
             if summary is None:
@@ -184,8 +202,9 @@ def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMe
             topics = {ch.topic: _schema_name(summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()}
             messages = [
                 RawMessage(channel.topic, _schema_name(schema), message.log_time, message.data)
-                for schema, channel, message in reader.iter_messages(log_time_order=True)
+                for schema, channel, message in reader.iter_messages(log_time_order=_heap_ordered(summary))
             ]
+            messages.sort(key=_log_time)  # stable: equal times keep their file order
     except McapFileError:
         raise
     except (McapError, OSError, ValueError, EOFError, IndexError, KeyError) as err:
@@ -193,6 +212,23 @@ def read_all_strict(path: str | os.PathLike) -> tuple[dict[str, str], list[RawMe
     except Exception as err:  # struct.error and friends: the mcap reader's own failures
         raise McapFileError(path, f"corrupt MCAP file ({type(err).__name__}: {err})") from None
     return topics, messages
+
+
+def _heap_ordered(summary) -> bool:
+    """Whether the reader must order the messages itself (its heap), rather than in file order.
+
+    The reader's log-time order is (log time, chunk offset, position in the chunk). Reading the
+    chunks in file order and sorting stably by log time gives the same order in a fraction of
+    the time (the heap's comparisons are Python calls, a third of reading a scene), but only
+    where the chunk index lists the chunks in file order, as every writer here does; anything
+    else (no chunk index, chunks listed out of order) is left to the reader's heap.
+    """
+    offsets = [index.chunk_start_offset for index in summary.chunk_indexes]
+    return not offsets or offsets != sorted(offsets)
+
+
+def _log_time(message: RawMessage) -> int:
+    return message.log_time
 
 
 @dataclass(frozen=True)

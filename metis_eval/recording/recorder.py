@@ -48,7 +48,7 @@ from metis_eval.sensors.camera import CameraConfig, FrontCamera
 from scenarios import foxglove as fox
 from scenarios.geometry import to_world
 from scenarios.logs import Tracks
-from scenarios.mcap_io import scenario_bytes
+from scenarios.mcap_io import source_bytes
 from scenarios.mcap_util import LazyChannels, json_bytes, new_writer
 from scenarios.scenario import Scenario
 from scenarios.types import SIM_DT
@@ -216,7 +216,7 @@ class SceneWriter:
         self.writer.add_metadata(FORMAT, self._metadata(header))
         self._json("/rollout/header", header, 0)
         self.writer.flush()  # the header's chunk goes first: a file cut anywhere later still names its run
-        self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", scenario_bytes(scenario))
+        self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", source_bytes(scenario))
         self._proto("/map", viewer.map_update(scenario, self.origin), 0)
         self._proto("/tf/scene", viewer.scene_transform(self.origin), 0)
         self.writer.flush()

@@ -48,7 +48,7 @@ from metis_eval.walking.observe import boxes_at, walker_camera
 from scenarios import foxglove as fox
 from scenarios.foxglove import WALKER_RGBA as WALKER_RGBA  # re-exported: the walker's look lives in scenarios
 from scenarios.foxglove import WALKER_SIZE_M as WALKER_SIZE_M
-from scenarios.mcap_io import read_scenario_bytes, scenario_bytes
+from scenarios.mcap_io import read_scenario_bytes, source_bytes
 from scenarios.mcap_util import (
     LazyChannels,
     McapFileError,
@@ -141,7 +141,7 @@ class _WalkWriter:
         metadata |= {"time_base": TIME_BASE, "scene_frame": SCENE_FRAME}
         self.writer.add_metadata(WALK_FORMAT, metadata)
         self.json("/walk/header", header, 0)
-        self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", scenario_bytes(scenario))
+        self.writer.add_attachment(0, 0, SCENARIO_ATTACHMENT, "application/x-mcap", source_bytes(scenario))
         self.proto("/map", viewer.map_update(scenario, self.origin), 0)
         self.proto("/tf/scene", viewer.scene_transform(self.origin), 0)
 

@@ -221,3 +221,27 @@ def test_schemas_are_json_schema_documents():
         doc = json.loads(data)
         assert doc["type"] == "object" and doc["properties"], topic
         assert name.startswith("metis_eval.")
+
+
+def test_a_read_scenario_keeps_the_bytes_it_came_from(tmp_path, scene):
+    import dataclasses
+
+    from scenarios.mcap_io import read_scenario_bytes, scenario_bytes, source_bytes
+
+    path = write_scenario(scene, tmp_path / "s.mcap")
+    loaded = read_scenario(path)
+    assert source_bytes(loaded) == path.read_bytes()
+    assert source_bytes(scene) == scenario_bytes(scene)  # built in memory: encoded
+    derived = dataclasses.replace(loaded, instruction="turn left")
+    assert source_bytes(derived) == scenario_bytes(derived) != path.read_bytes()  # a new scenario: encoded afresh
+    _assert_same(read_scenario_bytes(source_bytes(loaded), "attached"), scene)
+
+
+def test_bytes_in_memory_are_checked_as_a_file_is(scene):
+    from scenarios.mcap_io import read_scenario_bytes, scenario_bytes
+
+    data = scenario_bytes(scene)
+    with pytest.raises(McapFileError, match=r"recording\.mcap\[scenario\.mcap\].*truncated"):
+        read_scenario_bytes(data[: len(data) // 2], "recording.mcap[scenario.mcap]")
+    with pytest.raises(McapFileError, match=r"x\.mcap.*empty file"):
+        read_scenario_bytes(b"", "x.mcap")
