@@ -1,6 +1,17 @@
 """Worker processes: the local backend's pool, and what each Ray actor hosts.
 
-Each worker is a spawned process with three channels to whoever supervises it:
+Workers are forked from one server process per supervisor (multiprocessing's ``forkserver``),
+which imported the worker's modules once when it started (:data:`PRELOAD`, and torch if the
+supervisor had imported it): a worker then starts in milliseconds rather than importing numpy,
+scipy, highway-env and torch afresh (seconds per worker on 2 cores), which a leaderboard's cells
+or a test session would otherwise pay once per worker. The server is forked, never the
+supervisor: it has run no thread (no OpenMP or BLAS pool), which is what makes a fork after
+torch unsafe. It starts with BLAS pinned to one thread (:data:`SERVER_ENV`): numpy's BLAS reads
+its thread count once, at import; torch's threads are set per worker. Each worker takes the
+supervisor's environment as it was when the worker started (the server's is that of its own
+start), and, as spawned processes do, its ``sys.path`` and working directory.
+
+Each worker has three channels to whoever supervises it:
 
 - a pipe for tasks and results: it sends ``("row", row)`` as each scene finishes and
   ``("done", None)`` after each chunk;
@@ -53,6 +64,27 @@ AGENT_LOG = "agents.log"
 TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why it died
 GPU_DEVICES = ("auto", "cuda")  # agent ``device`` values that place workers on GPUs
 NVIDIA_SMI_TIMEOUT_S = 10.0
+PRELOAD = ("metis_eval.runs.pool", "metrics.scoring", "metrics.pdm.planner", "scenarios.hwenv")
+SERVER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The forkserver context, its server started (once per process) with :data:`PRELOAD` imported."""
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([*PRELOAD, *(["torch"] if "torch" in sys.modules else [])])
+    saved = {name: os.environ.get(name) for name in SERVER_ENV}
+    os.environ.update(SERVER_ENV)  # the server's environment is this process's at its start
+    try:
+        forkserver.ensure_running()
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+    return ctx
 
 
 def assign_gpus(num_workers: int, visible: Sequence[str]) -> list[str | None]:
@@ -114,8 +146,13 @@ def placement(config, num_workers: int) -> list[str | None]:
     return assign_gpus(num_workers, visible_gpus())
 
 
-def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slot, gpu: str | None = None) -> None:
+def _worker(
+    conn, output, identity: RunIdentity, threads: int, run_dir: str, slot, environ: dict[str, str], gpu: str | None
+) -> None:
     """A worker process: build the agent once, then run chunks until told to stop."""
+    os.environ.clear()  # the supervisor's, not the fork server's (see the module's docstring)
+    os.environ.update(environ)
+    _release_the_server()
     if gpu is not None:  # before the agent is built: CUDA reads it when it first initialises
         os.environ["CUDA_VISIBLE_DEVICES"] = gpu
     _die_with_parent()
@@ -136,11 +173,30 @@ def _worker(conn, output, identity: RunIdentity, threads: int, run_dir: str, slo
         conn.send(("done", None))
 
 
-def _die_with_parent() -> None:
-    """Ask the kernel to kill this process when its supervisor dies (Linux).
+def _release_the_server() -> None:
+    """Drop this worker's hold on the fork server, so that the server ends with its supervisor.
 
-    A supervisor killed with SIGKILL cannot end its workers, and a worker inside a hanging agent
-    never reads the pipe that would tell it; without this it would live on as an orphan.
+    multiprocessing hands every child of the server the server's "alive" pipe, keeping the server
+    up while any child lives; a worker hanging inside an agent would then keep the server alive,
+    and the server it (the kernel kills a worker when its parent, the server, dies: see
+    :func:`_die_with_parent`). Closed here, the supervisor holds the only end. A process the agent
+    starts through a fork server later gets a server of its own.
+    """
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    alive = getattr(server, "_forkserver_alive_fd", None)
+    if alive is not None:
+        os.close(alive)
+        server._forkserver_alive_fd = None
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel to kill this process when its parent, the fork server, dies (Linux).
+
+    The server ends when its supervisor does (:func:`_release_the_server`). A supervisor killed
+    with SIGKILL cannot end its workers, and a worker inside a hanging agent never reads the pipe
+    that would tell it; without this it would live on as an orphan.
     """
     if not sys.platform.startswith("linux"):
         return
@@ -242,7 +298,7 @@ class Pool:
         num_workers: int,
         gpus: Sequence[str | None] | None = None,
     ) -> None:
-        self.ctx = multiprocessing.get_context("spawn")  # fork after torch is loaded can deadlock OpenMP
+        self.ctx = worker_context()
         self.args = (identity, threads, str(run_dir))
         self.gpus = list(gpus) if gpus is not None else [None] * num_workers
         if len(self.gpus) != num_workers:
@@ -254,7 +310,7 @@ class Pool:
         parent, child = self.ctx.Pipe()
         reader, writer = self.ctx.Pipe(duplex=False)
         slot = self.ctx.RawValue("d", 0.0)
-        args = (child, writer, *self.args, slot, self.gpus[index])
+        args = (child, writer, *self.args, slot, dict(os.environ), self.gpus[index])
         process = self.ctx.Process(target=_worker, args=args, daemon=True)
         process.start()
         child.close()

@@ -7,7 +7,7 @@ outside world it could try to reach (8.8.8.8, 169.254.169.254, the resolver), ye
 answers. Three witnesses watch the command and every process it starts:
 
 - a ``sitecustomize`` audit hook (``sys.addaudithook``), inherited through ``PYTHONPATH`` by every
-  Python process (spawned workers, Ray's processes), records each ``connect``/``sendto``/
+  Python process (workers forked from their fork server, Ray's processes), records each ``connect``/``sendto``/
   ``sendmsg`` and each name lookup (``getaddrinfo``, ``gethostbyname``, ...) toward a
   non-loopback address, and logs each process it starts in;
 - a monitor, this file run as a script inside the namespace, samples the namespace's socket table

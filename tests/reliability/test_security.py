@@ -44,6 +44,7 @@ def test_hostile_scene_ids_cannot_leave_the_run_directory(tmp_path, scene_id):
 
 
 CLI_TIMEOUT_S = 120  # each command; the pair takes about 11 s on a 2-core machine
+FORK_SERVER = "multiprocessing.forkserver import main"  # the command line of a worker's fork server
 UNANSWERED = ("10.203.0.9", 80)  # on the namespace's veth subnet: routed out, nobody there
 # Code that reaches for UNANSWERED, each where one witness of tests/reliability/netns.py must see it.
 REACH_OUT = {
@@ -54,9 +55,9 @@ try:
 except OSError:
     pass  # nothing answers: the attempt is what counts
 """,
-    # a spawned worker process, as the CLI's are: the hook it inherits, and the kernel
+    # a worker process forked from a fork server, as the CLI's are: the hook it inherits, and the kernel
     "worker": f"""import multiprocessing, socket
-worker = multiprocessing.get_context("spawn").Process(target=socket.create_connection, args=({UNANSWERED!r}, 0.2))
+worker = multiprocessing.get_context("forkserver").Process(target=socket.create_connection, args=({UNANSWERED!r}, 0.2))
 worker.start()
 worker.join()
 """,
@@ -103,8 +104,9 @@ def test_the_cli_reaches_for_no_network(tmp_path):
     assert summary["num_scenes"] == 1 and summary["outcomes"]["scored"] == 1, summary["outcomes"]
     (recording,) = sorted((run_dir / "recordings").glob("*.mcap"))
     replay = _cli(tmp_path / "replay", "replay", str(recording), "--rescore")
-    # The hook must have been in the scene's worker process too, or it proves nothing about workers.
-    assert any("spawn_main" in line for line in score["processes"]), score["processes"]
+    # The hook must have been in the scene's worker process too, or it proves nothing about workers:
+    # in the fork server the workers are forked from (they carry its hook, and its command line).
+    assert any(FORK_SERVER in line for line in score["processes"]), score["processes"]
     for name, done in (("score", score), ("replay", replay)):
         assert not netns.reached_out(done), f"metis-eval {name} reached out:\n" + "\n".join(netns.reached_out(done))
 
@@ -120,8 +122,8 @@ def test_the_network_check_sees_a_process_that_reaches_out(tmp_path, where):
     if where != "c_code":  # the audit hook sees Python's sockets, in whichever process
         attempts = [line for line in done["audit"] if line.endswith(f"socket.connect {UNANSWERED!r}")]
         assert attempts, done["audit"]
-        spawned = any("spawn_main" in line for line in attempts)
-        assert spawned == (where == "worker"), attempts
+        forked = any(FORK_SERVER in line for line in attempts)
+        assert forked == (where == "worker"), attempts
 
 
 def test_starting_a_local_ray_bounds_it_and_leaves_the_driver_as_it_was(monkeypatch):
