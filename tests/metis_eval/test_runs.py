@@ -117,8 +117,7 @@ def _row_values(result):
     return [(r.scene_id, r.outcome, r.epdms, r.pdms, r.subscores, r.stages, r.digest()) for r in result.rows]
 
 
-def test_local_and_ray_backends_give_identical_rows(tmp_path):
-    pytest.importorskip("ray")
+def test_local_and_ray_backends_give_identical_rows(tmp_path, shared_ray):
     config = ScoreConfig(agent="pdm_closed", suite="mini", num_scenes=3, traffic="reactive")
     local = run(config, Execution(workers=2, batch_size=2), tmp_path / "local")
     ray_run = run(config, Execution(workers=2, batch_size=2, backend="ray"), tmp_path / "ray")

@@ -18,7 +18,7 @@ def _payloads(run_dir: Path) -> dict[str, list]:
 
 
 @pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
-def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent):
+def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent, shared_ray):
     # Three samples still draw from each scene's own noise stream and pick a medoid, at a quarter
     # of the default twelve's cost.
     options = (("steps", 2), ("num_samples", 3)) if agent == "metis" else ()
@@ -29,9 +29,8 @@ def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tm
         "in-process, batch 1": Execution(isolate=False, batch_size=1),
         "1 worker, batch 2": Execution(workers=1, batch_size=2),
         "2 workers, batch 1": Execution(workers=2, batch_size=1),
+        "ray, 2 actors, batch 1": Execution(workers=2, batch_size=1, backend="ray"),
     }
-    pytest.importorskip("ray")
-    layouts["ray, 2 actors, batch 1"] = Execution(workers=2, batch_size=1, backend="ray")
     results = {name: run(config, execution, tmp_path / str(i)) for i, (name, execution) in enumerate(layouts.items())}
     reference_name, reference = next(iter(results.items()))
     rows = [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in reference.rows]
@@ -42,12 +41,14 @@ def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tm
         assert _payloads(result.run_dir) == payload, f"{name} vs {reference_name}"
 
 
-def test_walks_do_not_depend_on_workers_or_backend(tmp_path):
+def test_walks_do_not_depend_on_workers_or_backend(tmp_path, shared_ray):
     """Walking runs share the pool and the Ray actors: the same rows and file bytes whatever runs them."""
     config = ScoreConfig(agent="straight_to_target", suite="citywalk-mini", mode="closed-loop", num_scenes=3)
-    layouts = {"in-process": Execution(isolate=False), "2 workers": Execution(workers=2, batch_size=1)}
-    pytest.importorskip("ray")
-    layouts["ray, 2 actors"] = Execution(workers=2, batch_size=1, backend="ray")
+    layouts = {
+        "in-process": Execution(isolate=False),
+        "2 workers": Execution(workers=2, batch_size=1),
+        "ray, 2 actors": Execution(workers=2, batch_size=1, backend="ray"),
+    }
     results = {name: run(config, execution, tmp_path / str(i)) for i, (name, execution) in enumerate(layouts.items())}
     reference = next(iter(results.values()))
     assert [r.task for r in reference.rows] == ["walk"] * 3

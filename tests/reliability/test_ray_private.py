@@ -28,7 +28,7 @@ if __name__ != "__main__":  # the child runs this file as a script, where `tests
     from tests.reliability import netns
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
-CHILD_TIMEOUT_S = 300  # a private Ray's start under a loaded 2-core machine took 150 s once
+CHILD_TIMEOUT_S = 420  # one Ray start (150 s once, under load on 2 cores) and three runs
 DECOYS = ("agents", "scenarios", "metrics", "metis_eval")
 BOOM_AGENTS = '''"""Agents that cannot start (test_ray_private): one raises, one ends its process."""
 import os
@@ -63,15 +63,24 @@ def _score(agent_spec: str, num_scenes: int, run_dir: Path, prebuilt: bool) -> d
     return {"agent": agent_spec, "wall_s": round(time.perf_counter() - start, 1), "rows": rows}
 
 
-def _child(mode: str, out: Path) -> None:
-    """Score in ``mode`` (``decoy``: two scenes; ``dying``: agents that kill their actors), report to ``out``."""
-    if mode == "decoy":
-        runs = [_score("constant_velocity", 2, out.parent / "run-decoy", prebuilt=False)]
-    else:
-        runs = [
-            _score(f"boom_agent.py:{name}", 1, out.parent / f"run-{name}", prebuilt=True)
-            for name in ("RaisingAgent", "ExitingAgent")
-        ]
+def _child(out: Path) -> None:
+    """Three runs on one private Ray, reported to ``out``: two scenes, then two agents that kill their actors.
+
+    Ray is started once, as a run starts it (a run that finds Ray up uses it and leaves it
+    running): a private Ray's start is most of the child's time on 2 cores.
+    """
+    import ray
+
+    from metis_eval.runs.ray_backend import _init
+
+    started = _init(None, 1)
+    try:
+        runs = {"decoy": _score("constant_velocity", 2, out.parent / "run-decoy", prebuilt=False)}
+        for name in ("RaisingAgent", "ExitingAgent"):
+            runs[name] = _score(f"boom_agent.py:{name}", 1, out.parent / f"run-{name}", prebuilt=True)
+    finally:
+        if started:
+            ray.shutdown()
     out.write_text(json.dumps({"runs": runs}, indent=1))
 
 
@@ -88,24 +97,24 @@ def _workspace(root: Path) -> Path:
     return work
 
 
-def _run_child(mode: str, root: Path) -> dict:
-    """This file's child in ``mode``, in a namespace of its own: its runs, the socket table, the audit lines."""
+def _run_child(root: Path) -> dict:
+    """This file's child, in a namespace of its own: its runs, the socket table, the audit lines."""
     pytest.importorskip("ray")
     netns.skip_unless_available("the Ray privacy check")
     work, out = _workspace(root), root / "report.json"
     # A plain script, not ``-m``: the driver's sys.path then holds this folder, not the decoys' one.
-    child = netns.run([sys.executable, __file__, "--child", mode, str(out)], root, cwd=work, timeout_s=CHILD_TIMEOUT_S)
+    child = netns.run([sys.executable, __file__, "--child", str(out)], root, cwd=work, timeout_s=CHILD_TIMEOUT_S)
     assert child["returncode"] == 0, f"the child failed:\n{child['stdout'][-3000:]}\n{child['stderr'][-6000:]}"
     return {**json.loads(out.read_text()), "sockets": child["sockets"], "audit": child["audit"]}
 
 
 @pytest.fixture(scope="module")
-def decoy_run(tmp_path_factory) -> dict:
-    return _run_child("decoy", tmp_path_factory.mktemp("ray-decoy"))
+def ray_child(tmp_path_factory) -> dict:
+    return _run_child(tmp_path_factory.mktemp("ray-private"))
 
 
-def test_a_local_ray_listens_and_connects_on_loopback_only(decoy_run):
-    sockets = decoy_run["sockets"]
+def test_a_local_ray_listens_and_connects_on_loopback_only(ray_child):
+    sockets = ray_child["sockets"]
     listening = netns.listening(sockets)
     servers = {name for s in listening for name in s["processes"]}
     # The sampler must have seen Ray serve at all, or the checks below prove nothing.
@@ -114,17 +123,17 @@ def test_a_local_ray_listens_and_connects_on_loopback_only(decoy_run):
     assert not exposed, f"listening beyond loopback:\n{netns.table(exposed)}"
     outside = [s for s in sockets if s["raddr"] and netns.outside(s["raddr"])]
     assert not outside, f"connections beyond loopback:\n{netns.table(outside)}"
-    assert not decoy_run["audit"], "\n".join(decoy_run["audit"])
+    assert not ray_child["audit"], "\n".join(ray_child["audit"])
 
 
-def test_actors_import_the_project_not_the_folder_the_run_starts_from(decoy_run):
-    rows = decoy_run["runs"][0]["rows"]
+def test_actors_import_the_project_not_the_folder_the_run_starts_from(ray_child):
+    rows = ray_child["runs"]["decoy"]["rows"]
     assert len(rows) == 2
     assert all(row["outcome"] == "scored" for row in rows), [(r["scene_id"], r["outcome"], r["error"]) for r in rows]
 
 
-def test_a_dead_actor_row_names_the_cause(tmp_path):
-    raising, exiting = (run["rows"] for run in _run_child("dying", tmp_path)["runs"])
+def test_a_dead_actor_row_names_the_cause(ray_child):
+    raising, exiting = (ray_child["runs"][name]["rows"] for name in ("RaisingAgent", "ExitingAgent"))
     assert [r["outcome"] for r in raising + exiting] == ["sim_error", "sim_error"]
     # From the actor's error (the exception its __init__ raised) ...
     assert "RuntimeError: boom agent refuses to start" in raising[0]["error"], raising[0]["error"]
@@ -133,4 +142,4 @@ def test_a_dead_actor_row_names_the_cause(tmp_path):
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["--child"]:
-    _child(sys.argv[2], Path(sys.argv[3]))
+    _child(Path(sys.argv[2]))
