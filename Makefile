@@ -2,20 +2,30 @@
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
+BASE_STAMP := $(VENV)/.installed-base
 STAMP := $(VENV)/.installed
 export SDL_VIDEODRIVER := offscreen
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup test demo bench checkpoint ablation real-logs lint format clean docs
+.PHONY: setup setup-base test demo bench checkpoint ablation real-logs lint format clean docs
 
+# Two installs into one .venv. `setup-base` (what `make demo` needs): torch and this package with
+# its runtime dependencies only, about 1.4 GB. `setup` (what `make test`, `lint`, `bench` and the
+# rest need): that plus the dev extra (pytest, Ray, py123d for the towns, selenium, the
+# documentation tools), about 3 GB. A `make test` after `make demo` adds the dev extra on top.
+setup-base: $(BASE_STAMP)
 setup: $(STAMP)
 
 # torch first, pinned to the CPU wheel on disk: a bare `torch` would pull a multi-GB CUDA build.
-$(STAMP): pyproject.toml
+$(BASE_STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "need $(PYTHON) (Python >= 3.11)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e .
+	touch $(BASE_STAMP)
+
+$(STAMP): $(BASE_STAMP)
 	$(BIN)/pip install -e ".[dev]"
 	touch $(STAMP)
 
@@ -23,23 +33,25 @@ $(STAMP): pyproject.toml
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 
-# The main job: the shipped Metis checkpoint and the baselines on the shipped suites (mini and
-# town-mini, on the CARLA towns) in both modes, the leaderboard (markdown on stdout, HTML
-# report), and GIFs of one Metis scene of each suite; then urban navigation: the walking Metis and
-# the walking baselines on citywalk-mini (CityWalker's table, closed-loop walks), one walk re-scored.
+# The main job, about 2 min 40 s on 2 cores after the install (docs/benchmarks.md), its first
+# table after about 75 s: the shipped Metis checkpoint, constant velocity and PDM-Closed in closed
+# loop on 4 mini scenes (markdown on stdout, HTML report, an MCAP recording per scene), one Metis
+# scene re-scored from its recording and drawn, then urban navigation: the walking Metis and two
+# walking baselines on 5 citywalk-mini walks (on the CARLA towns; CityWalker's open loop and
+# closed-loop walks), one walk re-scored. A re-score that differs in any value fails the demo.
+# `make demo` installs without the dev extra (no test tooling, no py123d). The full tables (both
+# modes on all of mini and town-mini, all 30 walks): configs/demo_full.toml, demo_walk_full.toml.
 DEMO_OUT := out/demo
-demo: setup
+demo: setup-base
 	$(BIN)/metis-eval leaderboard configs/demo.toml --out $(DEMO_OUT)
 	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/mini-00003-cut_in.closed-loop.mcap \
-		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.gif
-	$(BIN)/metis-eval replay $(DEMO_OUT)/Metis_tiny/recordings/town-mini-00013-crossing.closed-loop.mcap \
-		--rescore --render $(DEMO_OUT)/town-mini-00013-crossing.gif
+		--rescore --render $(DEMO_OUT)/mini-00003-cut_in.png
 	$(BIN)/metis-eval leaderboard configs/demo_walk.toml --out $(DEMO_OUT)-walk
 	$(BIN)/metis-eval replay \
 		$(DEMO_OUT)-walk/Metis_tiny__walking_/recordings/citywalk-mini-00002-walk_crossing.closed-loop.mcap \
 		--rescore
-	@echo "report: $(DEMO_OUT)/leaderboard.html   animations: $(DEMO_OUT)/mini-00003-cut_in.gif" \
-		"$(DEMO_OUT)/town-mini-00013-crossing.gif   walking: $(DEMO_OUT)-walk/leaderboard.md"
+	@echo "reports: $(DEMO_OUT)/leaderboard.html $(DEMO_OUT)-walk/leaderboard.html" \
+		"  picture: $(DEMO_OUT)/mini-00003-cut_in.png"
 
 bench: setup
 	$(BIN)/python benchmarks/bench_scenarios.py
