@@ -29,7 +29,7 @@ $(STAMP): $(BASE_STAMP)
 	$(BIN)/pip install -e ".[dev]"
 	touch $(STAMP)
 
-# --durations=15: every run shows where the test time goes (the suite aims at 5 minutes on 2 cores).
+# --durations=15: every run shows where the test time goes (the suite aims at 6 minutes on 2 cores).
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 
