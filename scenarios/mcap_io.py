@@ -51,7 +51,6 @@ from scenarios.mcap_util import (
     LazyChannels,
     McapFileError,
     RawMessage,
-    check_container,
     json_bytes,
     json_schema,
     new_writer,
@@ -317,9 +316,10 @@ def read_scenario(path: str | os.PathLike) -> Scenario:
         McapFileError: If the file is missing, empty, not MCAP, truncated, not a scenario log,
             violates the schema, or its content hash does not match its header.
     """
-    check_container(path)
     try:
-        data = Path(path).read_bytes()
+        data = Path(path).read_bytes()  # checked as a container by read_all_strict, with the rest
+    except FileNotFoundError:
+        raise McapFileError(path, "no such file") from None
     except OSError as err:
         raise McapFileError(path, f"cannot be read ({type(err).__name__}: {err})") from None
     return _read(path, data)

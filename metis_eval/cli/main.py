@@ -36,7 +36,7 @@ app = typer.Typer(
 
 @app.callback()
 def _root() -> None:
-    """NAVSIM-style closed-loop driving evaluation with the Metis world-action model."""
+    """Make the app a group (typer runs an app with one command and no callback as that command)."""
 
 
 @app.command()

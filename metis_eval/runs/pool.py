@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from metis_eval.rollout.acting import supervise
-from metis_eval.runs.chunks import RunIdentity, Sink, Task, lost_rows, retry, run_chunk, start_worker
+from metis_eval.runs.chunks import RunIdentity, Sink, Task, environment, lost_rows, retry, run_chunk, start_worker
 from metis_eval.runs.config import Execution
 from metis_eval.runs.store import SceneRow
 
@@ -74,16 +74,8 @@ def worker_context() -> multiprocessing.context.BaseContext:
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload([*PRELOAD, *(["torch"] if "torch" in sys.modules else [])])
-    saved = {name: os.environ.get(name) for name in SERVER_ENV}
-    os.environ.update(SERVER_ENV)  # the server's environment is this process's at its start
-    try:
+    with environment(SERVER_ENV):  # the server's environment is this process's at its start
         forkserver.ensure_running()
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
     return ctx
 
 

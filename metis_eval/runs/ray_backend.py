@@ -115,19 +115,15 @@ def _local_only() -> Iterator[None]:
     """
     from ray._private import node, ray_constants
 
-    saved_env = {name: os.environ.get(name) for name in LOCAL_ONLY_ENV}
+    from metis_eval.runs.chunks import environment
+
     saved = ray_constants.ENABLE_RAY_CLUSTER, node.Node.start_api_server
-    os.environ.update(LOCAL_ONLY_ENV)
     ray_constants.ENABLE_RAY_CLUSTER, node.Node.start_api_server = False, _no_dashboard
     try:
-        yield
+        with environment(LOCAL_ONLY_ENV):
+            yield
     finally:
         ray_constants.ENABLE_RAY_CLUSTER, node.Node.start_api_server = saved
-        for name, value in saved_env.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
 
 
 def _init(address: str | None, workers: int) -> bool:
