@@ -36,20 +36,20 @@ class EgoArea:
 def points_within(points: np.ndarray, polygons: np.ndarray) -> np.ndarray:
     """(N, len(polygons)) bool: whether each point lies strictly inside each polygon.
 
-    ``contains_xy`` on prepared polygons is the strict test NAVSIM's ``within`` query makes.
+    ``contains_xy`` on prepared polygons is the strict test NAVSIM's ``within`` query makes. Only
+    the (point, polygon) pairs whose point lies inside the polygon's box are tested, all in one
+    vectorised call (a loop over polygons cost more in Python than the tests themselves).
     """
     out = np.zeros((points.shape[0], len(polygons)), dtype=bool)
-    if len(polygons) == 0:
+    if len(polygons) == 0 or points.shape[0] == 0:
         return out
-    bounds = shapely.bounds(polygons)  # (K, 4); only points inside a polygon's box are tested
-    for k, polygon in enumerate(polygons):
-        x0, y0, x1, y1 = bounds[k]
-        candidates = np.flatnonzero(
-            (points[:, 0] > x0) & (points[:, 0] < x1) & (points[:, 1] > y0) & (points[:, 1] < y1)
-        )
-        if candidates.size:
-            shapely.prepare(polygon)
-            out[candidates, k] = shapely.contains_xy(polygon, points[candidates, 0], points[candidates, 1])
+    bounds = shapely.bounds(polygons)  # (K, 4)
+    x, y = points[:, 0:1], points[:, 1:2]  # (N, 1) against (K,)
+    in_box = (x > bounds[:, 0]) & (x < bounds[:, 2]) & (y > bounds[:, 1]) & (y < bounds[:, 3])
+    rows, cols = np.nonzero(in_box)
+    if rows.size:
+        shapely.prepare(polygons)  # a no-op for polygons already prepared
+        out[rows, cols] = shapely.contains_xy(polygons[cols], points[rows, 0], points[rows, 1])
     return out
 
 
