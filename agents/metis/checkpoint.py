@@ -1,10 +1,12 @@
 """Checkpoints: ``model.safetensors`` (every tensor) plus ``config.json`` (everything else).
 
 ``config.json`` holds the format tag, the model configuration, the normalisation statistics,
-training metadata, the code version and the weights' sha256. Loading verifies the digest, then
-compares the tensor names, shapes and dtypes of the safetensors header with the model built on
-the meta device (strict) before allocating anything, and refuses pickle-based formats outright:
-a checkpoint can never execute code. Saving writes to temporary files and renames, so an
+training metadata, the code version and the weights' sha256. Loading checks every value of the
+model configuration against its declared type and range (:data:`agents.metis.config.LIMITS`),
+verifies the digest, then compares the tensor names, shapes and dtypes of the safetensors header
+with the model built on the meta device (strict) before allocating anything, and refuses any
+weight that is NaN or infinite; it refuses pickle-based formats outright: a checkpoint can never
+execute code. Saving writes to temporary files and renames, so an
 interrupted save never leaves a half-written checkpoint behind.
 """
 
@@ -14,6 +16,7 @@ import hashlib
 import importlib.metadata
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +46,9 @@ SAFETENSORS_DTYPES = {
 PICKLE_SUFFIXES = frozenset({".pt", ".pth", ".ckpt", ".pkl", ".pickle", ".bin", ".tar"})
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "default"
 """The shipped tiny checkpoint (``make checkpoint`` rebuilds it)."""
+MAX_CONFIG_BYTES = 16 * 2**20
+"""Largest ``config.json`` that is parsed (the shipped ones are about 5 kB)."""
+SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 class CheckpointError(ValueError):
@@ -122,17 +128,38 @@ def read_config(path: str | os.PathLike) -> dict[str, Any]:
     """The parsed and checked ``config.json`` of a checkpoint directory."""
     directory = _resolve(path)
     source = directory / CONFIG
+    size = source.stat().st_size
+    if size > MAX_CONFIG_BYTES:
+        raise CheckpointError(f"{source}: expected a config of at most {MAX_CONFIG_BYTES} bytes, found {size}")
     try:
         document = json.loads(source.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointError(f"{source}: expected JSON, found {err}") from err
+    except (ValueError, RecursionError) as err:  # bad JSON, bad UTF-8, an over-long integer, deep nesting
+        raise CheckpointError(f"{source}: expected JSON, found {type(err).__name__}: {err}") from err
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         found = document.get("format") if isinstance(document, dict) else type(document).__name__
         raise CheckpointError(f"{source}: format: expected {FORMAT!r}, found {found!r}")
+    _check_sections(document, source)
+    return document
+
+
+def _check_sections(document: dict[str, Any], source: Path) -> None:
+    """The sections the loader reads are objects, and the weights' digest is a sha256.
+
+    The values of ``model`` and ``normalization`` are checked where they are parsed
+    (:meth:`MetisConfig.from_dict`, :meth:`NormStats.from_dict`); ``training`` is optional.
+
+    Raises:
+        CheckpointError: Naming ``source``, the field, what was expected and what was found.
+    """
     for key in ("model", "normalization", "weights"):
         if not isinstance(document.get(key), dict):
             raise CheckpointError(f"{source}: {key}: expected an object, found {type(document.get(key)).__name__}")
-    return document
+    if not isinstance(document.get("training", {}), dict):
+        raise CheckpointError(f"{source}: training: expected an object, found {type(document['training']).__name__}")
+    digest = document["weights"].get("sha256")
+    if not (isinstance(digest, str) and SHA256.fullmatch(digest)):
+        shown = repr(digest) if len(repr(digest)) <= 70 else repr(digest)[:67] + "..."
+        raise CheckpointError(f"{source}: weights.sha256: expected 64 lowercase hex digits, found {shown}")
 
 
 def load_checkpoint(
@@ -140,10 +167,13 @@ def load_checkpoint(
 ) -> MetisPolicy:
     """Load a checkpoint directory (or its ``config.json``) into an eval-mode :class:`MetisPolicy`.
 
-    The modules are first built on the meta device (shapes and dtypes, no storage) and compared
+    Every value of ``config.json``'s model is checked against its declared type and range first
+    (:data:`agents.metis.config.LIMITS`), so no value can make the build hang or exhaust memory.
+    The modules are then built on the meta device (shapes and dtypes, no storage) and compared
     with the safetensors header; real memory is allocated only once every name, shape and dtype
     matches, so a ``config.json`` that describes a far larger model than its weights fails before
     allocating it (in about 0.15 s, plus a one-time 0.9 s per process, see :func:`_meta_parts`).
+    Finally every weight is checked finite, as loaded into the model's dtype.
 
     Args:
         path: The checkpoint directory.
@@ -155,17 +185,19 @@ def load_checkpoint(
 
     Raises:
         ValueError: ``device`` is unknown or not available here (before the files are read).
-        CheckpointError: Pickles, missing files, malformed JSON, a digest mismatch, or tensors that
-            do not match the configuration; the message names the file and field (for tensors:
-            the weights file, the first offending tensors with the expected and the found shape,
-            and the missing and unexpected names).
+        CheckpointError: Pickles, missing files, malformed JSON, a configuration value of the
+            wrong type, out of its range or not fitting the others, a digest mismatch, tensors that
+            do not match the configuration, or NaN or infinite weights; the message names the file
+            and field (``config.json: model.depth``, with what was expected and what was found; for
+            tensors: the weights file, the first offending tensors with the expected and the found
+            shape or their count of NaN and inf values, and the missing and unexpected names).
     """
     target = resolve_device(device, option="load_checkpoint: device")
     directory = _resolve(path)
     document = read_config(directory)
     source = str(directory / CONFIG)
     try:
-        config = MetisConfig.from_dict(document["model"], source=f"{source}: model")
+        config = MetisConfig.from_dict(document["model"], source=source)
         action_shape = (config.num_waypoints, config.action_channels)
         stats = NormStats.from_dict(document["normalization"], source, config.latent_channels, action_shape)
     except ValueError as err:
@@ -288,17 +320,41 @@ def _materialise(
     and loading into it, without the random initialisation that the copy would overwrite.
     ``Module.to_empty`` would do the same, but its first call in a process imports sympy (0.8 s).
     The built-in text table stays on the CPU whatever ``device`` is (see ``MetisPolicy.to``).
+
+    Raises:
+        CheckpointError: A tensor holds NaN or infinite values (checked after the conversion, so a
+            float64 value too large for float32 is one too); nothing is assigned then.
     """
+    states = {}
     for prefix, module in parts.items():
         where = torch.device("cpu") if prefix == "text" else device
         unsaved = _unsaved(module)
         if unsaved:  # they would stay on the meta device, and no file fills them
             raise RuntimeError(f"{prefix}: tensors outside the state_dict {unsaved} cannot be loaded from {weights}")
-        state = {
+        states[prefix] = {
             name: _filled(meta, tensors, f"{prefix}.{name}", weights, where)
             for name, meta in module.state_dict().items()
         }
-        module.load_state_dict(state, strict=True, assign=True)
+    _check_finite(states, weights)
+    for prefix, module in parts.items():
+        module.load_state_dict(states[prefix], strict=True, assign=True)
+
+
+def _check_finite(states: dict[str, dict[str, torch.Tensor]], weights: Path) -> None:
+    """Refuse weights with NaN or infinite values, naming the first such tensors and their counts.
+
+    Raises:
+        CheckpointError: Naming ``weights`` and each offending tensor (the first 3, then a count).
+    """
+    bad = [
+        f"{prefix}.{name} ({int(value.isnan().sum())} NaN and {int(value.isinf().sum())} inf of {value.numel()})"
+        for prefix, state in states.items()
+        for name, value in state.items()
+        if value.is_floating_point() and not bool(value.isfinite().all())
+    ]
+    if bad:
+        listed = _first(bad, 3, "tensors with NaN or inf values")
+        raise CheckpointError(f"{weights}: expected finite weights, found NaN or inf values in " + ", ".join(listed))
 
 
 def _filled(

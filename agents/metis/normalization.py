@@ -67,15 +67,34 @@ class NormStats:
         for name, shape in shapes.items():
             if name not in data:
                 raise ValueError(f"{source}: normalization.{name}: expected a list of shape {shape}, found nothing")
+            if not _numbers(data[name], len(shape)):
+                raise ValueError(
+                    f"{source}: normalization.{name}: expected finite values of shape {shape}, "
+                    f"found {_shown(data[name])}"
+                )
             arr = np.asarray(data[name], dtype=np.float64)
             if arr.shape != shape or not np.all(np.isfinite(arr)):
+                found = arr.shape if arr.shape != shape else "non-finite values"
                 raise ValueError(
-                    f"{source}: normalization.{name}: expected finite values of shape {shape}, found {arr.shape}"
+                    f"{source}: normalization.{name}: expected finite values of shape {shape}, found {found}"
                 )
             if name.endswith("std") and np.any(arr <= 0):
                 raise ValueError(f"{source}: normalization.{name}: expected positive values, found {arr.min()}")
             values[name] = arr
         return cls(**values)
+
+
+def _numbers(value: Any, ndim: int) -> bool:
+    """Whether ``value`` is nested lists ``ndim`` deep of ints and floats (no bools, strings or nulls)."""
+    if ndim == 0:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, (list, tuple)) and all(_numbers(item, ndim - 1) for item in value)
+
+
+def _shown(value: Any) -> str:
+    """``value`` as an error message shows it: a repr cut at 60 characters."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def fit_stats(velocity: np.ndarray, acceleration: np.ndarray, poses: np.ndarray, latents: np.ndarray) -> NormStats:

@@ -211,3 +211,17 @@ def test_the_shipped_checkpoint_loads_exactly_as_before():
 
     for old, new in zip(outputs(before), outputs(now), strict=True):
         assert np.array_equal(old, new)
+
+
+def test_config_values_are_checked_before_any_conversion():
+    # int() used to turn these into a valid-looking config: "16" -> 16, 16.5 -> 16, True -> 1
+    for fields, named in (
+        ({"codec_channels": ("16", "32", "64")}, r"MetisConfig\.codec_channels\[0\]: .*found '16' \(str\)"),
+        ({"patch": (1, 2.5, 2)}, r"MetisConfig\.patch\[1\]: .*found 2\.5 \(float\)"),
+        ({"patch": (True, 2, 2)}, r"MetisConfig\.patch\[0\]: .*found True \(bool\)"),
+    ):
+        with pytest.raises(ValueError, match=named):
+            preset("tiny", **fields)
+    with pytest.raises(ValueError, match=r"^ckpt/config\.json: model\.depth: expected an integer in \[1, 128\]"):
+        MetisConfig.from_dict({"depth": 0}, source="ckpt/config.json")
+    assert MetisConfig.from_dict({"train_shift": 5}).train_shift == 5  # an int is a valid float
