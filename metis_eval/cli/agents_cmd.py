@@ -15,6 +15,7 @@ import typer
 
 from metis_eval.cli.errors import FormatOption, fail, message_of, print_json
 from metis_eval.cli.plain import columns
+from metis_eval.text import printable
 
 if TYPE_CHECKING:
     from agents.registry import AgentInfo
@@ -83,7 +84,7 @@ def _table(info: AgentInfo) -> str:
 
     title = f"{info.name}: {info.summary}" if info.summary else info.name
     if not info.options:
-        return f"{title} (no options)"
+        return f"{printable(title)} (no options)"
     rows = [(o.name, o.type, "(required)" if o.default is REQUIRED else shown(o.default), o.help) for o in info.options]
     table = columns(("option", "type", "default", "help"), rows, title=title)
     return f"{table}\n(also passes on options it does not list)" if info.open else table

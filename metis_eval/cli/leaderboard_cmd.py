@@ -19,6 +19,7 @@ from rich.text import Text
 
 from metis_eval.cli.errors import build_error, check_out_dir, console, error_line, fail, harness_failure, message_of
 from metis_eval.cli.score_cmd import RetryFailedOption
+from metis_eval.text import printable
 
 if TYPE_CHECKING:
     from metis_eval.leaderboard import EntryError, Leaderboard
@@ -52,10 +53,10 @@ def cell_progress() -> Iterator[Callable[[str, int, int], None]]:
 
         def progress(label: str, done: int, total: int) -> None:
             if label not in tasks:
-                tasks[label] = bar.add_task(escape(label), total=total)  # entry names are data, not markup
+                tasks[label] = bar.add_task(escape(printable(label)), total=total)  # entry names are data
             bar.update(tasks[label], completed=done, total=total)
             if not sys.stderr.isatty() and done == total:
-                console().print(Text(f"done: {label} ({total} scenes)"))
+                console().print(Text(f"done: {printable(label)} ({total} scenes)"))
 
         yield progress
 
@@ -78,9 +79,9 @@ def _run(board: Leaderboard, config: Path, retry_failed: bool) -> tuple[list[dic
         try:
             return run_leaderboard(board, progress, retry_failed=retry_failed)
         except EntryError as err:
-            fail(_entry_error(board, config, err))
+            fail(printable(_entry_error(board, config, err)))  # the agent's own exception text
         except (ValueError, KeyError, OSError, RuntimeError) as err:
-            fail(message_of(err))
+            fail(printable(message_of(err)))
 
 
 def _entry_error(board: Leaderboard, config: Path, err: EntryError) -> str:
@@ -105,5 +106,5 @@ def _exit(cells: list[dict[str, Any]]) -> None:
     failures = [(cell, harness_failure(cell["summary"])) for cell in cells]
     failures = [(cell, cause) for cell, cause in failures if cause is not None]
     for cell, cause in failures:
-        error_line(f"{cell['entry']} / {cell['suite']} / {cell['mode']}: {cause}")
+        error_line(printable(f"{cell['entry']} / {cell['suite']} / {cell['mode']}: {cause}"))
     raise typer.Exit(1 if failures else 0)

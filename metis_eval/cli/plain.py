@@ -11,10 +11,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from metis_eval.text import printable
+
 
 def columns(header: Sequence[str], rows: Sequence[Sequence[object]], title: str = "") -> str:
-    """``rows`` under ``header`` as aligned text (a cell's line breaks become spaces), ``title`` above."""
-    cells = [[" ".join(str(c).split("\n")) for c in row] for row in [header, *rows]]
+    """``rows`` under ``header`` as aligned text, ``title`` above.
+
+    A cell's line breaks become spaces and its other control characters escapes
+    (:func:`metis_eval.text.printable`), so no cell can move the cursor or restyle the terminal.
+    """
+    cells = [[printable(" ".join(str(c).split("\n"))) for c in row] for row in [header, *rows]]
     widths = [max(len(row[k]) for row in cells) for k in range(len(header))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)).rstrip() for row in cells]
-    return "\n".join([title, *lines] if title else lines)
+    return "\n".join([printable(title), *lines] if title else lines)

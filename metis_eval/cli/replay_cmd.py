@@ -17,6 +17,7 @@ from rich.table import Table
 from rich.text import Text
 
 from metis_eval.cli.errors import FormatOption, check_out_file, console, fail, print_json
+from metis_eval.text import printable_data
 
 if TYPE_CHECKING:
     from metis_eval.recording import Recording
@@ -73,7 +74,7 @@ def replay(
     if format == "json":
         print_json(summary)
     else:
-        _print(summary)
+        _print(printable_data(summary))  # what the file says is data: no control character reaches the terminal
     raise typer.Exit(code)
 
 
@@ -108,7 +109,7 @@ def _replay_walk(file: Path, rescore_: bool, format: str, render: Path | None) -
     if format == "json":
         print_json(summary)
     else:
-        _print_walk(summary)
+        _print_walk(printable_data(summary))
     raise typer.Exit(code)
 
 

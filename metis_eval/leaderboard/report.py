@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import base64
 import csv
-import html
 import io
 import json
 import sqlite3
@@ -32,6 +31,7 @@ from metis_eval.report.compare import COMPARE_NAME, write_compare_page
 from metis_eval.report.run_report import METRICS, scene_failures, score_values
 from metis_eval.rollout import HEADLINE
 from metis_eval.runs.store import DB_NAME, ResultStore, SceneRow
+from metis_eval.text import printable, printable_lines
 
 ORACLE_MARK = "\u2020"
 COLUMNS = ("epdms", "pdms", *HEADLINE, "stage1", "stage2")
@@ -108,7 +108,7 @@ def markdown(name: str, cells: Sequence[dict[str, Any]]) -> str:
         lines += ["| " + " | ".join(_markdown_cells(table_row(c, best))) + " |" for c in rows]
         lines.append("")
     lines += _notes(cells)
-    return "\n".join(lines) + "\n"
+    return printable_lines("\n".join(lines)) + "\n"  # names, ids and notes are data: no control character
 
 
 def _notes(cells: Sequence[dict[str, Any]]) -> list[str]:
@@ -157,7 +157,8 @@ def write_csv(path: Path, cells: Sequence[dict[str, Any]]) -> None:
         for c in cells:
             values = cell_values(c)
             writer.writerow(
-                [c["entry"], c["agent"], c["suite"], c["mode"], c.get("protocol", ""), c.get("traffic", "")]
+                [printable(v) for v in (c["entry"], c["agent"], c["suite"], c["mode"])]
+                + [printable(c.get("protocol", "")), printable(c.get("traffic", ""))]
                 + [c["oracle"], c["summary"]["num_scenes"]]
                 + [f"{c['summary']['coverage']:.6f}", f"{c['ci'][0]:.6f}", f"{c['ci'][1]:.6f}"]
                 + ["" if values[k] is None else f"{values[k]:.6f}" for k in COLUMNS]
@@ -224,12 +225,12 @@ def _type_axis(fig, ax, rows: Sequence[dict[str, Any]], names: list[str]) -> Non
 
 def _html_row(cell: dict[str, Any], best: dict[str, float]) -> str:
     """A table row: the entry (linking to its run report), then each column with its sort value."""
-    texts = [f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in table_row(cell, best)]
+    texts = [f"<b>{rh.esc(t)}</b>" if b else rh.esc(t) for t, b in table_row(cell, best)]
     values = cell_values(cell)
-    link = f'<a href="{html.escape(_run_href(cell))}">{texts[0]}</a>'
+    link = f'<a href="{rh.esc(_run_href(cell))}">{texts[0]}</a>'
     keys = ["epdms", "pdms", None, *HEADLINE, "stage1", "stage2"]
     numbers = [values.get(k) if k else cell["summary"]["coverage"] for k in keys]
-    cells = [f'<td data-v="{html.escape(cell["entry"])}">{link}</td>']
+    cells = [f'<td data-v="{rh.esc(cell["entry"])}">{link}</td>']
     cells.append(f'<td data-v="{rh.sort_key(numbers[0])}">{texts[1]} {texts[2]}</td>')
     cells += [f'<td data-v="{rh.sort_key(v)}">{t}</td>' for t, v in zip(texts[3:], numbers[1:], strict=True)]
     return "<tr>" + "".join(cells) + "</tr>"
@@ -293,7 +294,7 @@ def _scenes_section(
         chosen = ",".join(str(i) for i in range(len(rows)))
         link = f'<a href="{COMPARE_NAME}#cell={index}&amp;scene={number}&amp;e={chosen}">compare</a>'
         cells.append(rh.cell(link, "", raw=True))
-        attrs = f'data-type="{html.escape(scene["type"])}" data-fail="{" ".join(tokens[-1])}"'
+        attrs = f'data-type="{rh.esc(scene["type"])}" data-fail="{" ".join(tokens[-1])}"'
         body.append(f"<tr {attrs}>{''.join(cells)}</tr>")
     headers = ["scene", "type", *[_label(c) for c in rows], "side by side"]
     types = ("type", "scenario type", sorted({s["type"] for s in compare}))
@@ -357,13 +358,13 @@ def _page(cell: dict[str, Any], row: SceneRow | None) -> str | None:
 def _scene_cell(row: SceneRow | None, page: str | None, failed: list[str]) -> str:
     if row is None:
         return '<td data-v="" class="muted">-</td>'
-    text = rh.pct(row.epdms) + ("" if row.outcome == "scored" else f" ({html.escape(row.outcome)})")
+    text = rh.pct(row.epdms) + ("" if row.outcome == "scored" else f" ({rh.esc(row.outcome)})")
     if page:
-        text = f'<a href="{html.escape(page)}" style="color:inherit">{text}</a>'
+        text = f'<a href="{rh.esc(page)}" style="color:inherit">{text}</a>'
     tip = f"{row.outcome}: {row.error}" if row.error else row.outcome
     tip += f"; failed {', '.join(k.upper() for k in failed)}" if failed and row.outcome == "scored" else ""
     style = rh.heat_style(row.epdms)
-    return f'<td class="heat" style="{style}" data-v="{rh.sort_key(row.epdms)}" title="{html.escape(tip)}">{text}</td>'
+    return f'<td class="heat" style="{style}" data-v="{rh.sort_key(row.epdms)}" title="{rh.esc(tip)}">{text}</td>'
 
 
 def write_html(
@@ -382,19 +383,19 @@ def write_html(
     """
     out, compare = path.parent, []
     figures = plots(cells)
-    body = [f"<h1>{html.escape(name)}</h1>", _contents(cells)]
+    body = [f"<h1>{rh.esc(name)}</h1>", _contents(cells)]
     if any(c.get("task") != "walk" for c in cells):  # the driving columns' meanings
         body.append(rh.abbreviations())
-    body += [f'<p class="outcome-fail">{html.escape(p)}</p>' for p in problems]
+    body += [f'<p class="outcome-fail">{rh.esc(p)}</p>' for p in problems]
     for index, ((suite, _), rows) in enumerate(groups(cells).items()):
-        body.append(f'<h2 id="group-{index}">{html.escape(heading(suite, rows))}</h2>')
+        body.append(f'<h2 id="group-{index}">{rh.esc(heading(suite, rows))}</h2>')
         if rows[0].get("task") == "walk":
             section, entry = _walk_group(out, rows, index)
         else:
             section, entry = _drive_group(out, rows, index, figures.get(index, ""))
         body.append(section)
         compare.append(entry)
-    body += [f"<p>{html.escape(line.strip())}</p>" for line in _notes(cells)]
+    body += [f"<p>{rh.esc(line.strip())}</p>" for line in _notes(cells)]
     body.append(rh.foxglove_note())
     path.write_text(rh.page(name, "".join(body), css=STYLE), encoding="utf-8")
     return compare
@@ -425,8 +426,8 @@ def _drive_group(out: Path, rows: Sequence[dict[str, Any]], index: int, figure: 
     body.append(scenes)
     if figure:
         body.append(
-            f'<figure><img class="plot" alt="{html.escape(title)}" src="data:image/png;base64,{figure}"/>'
-            f"<figcaption>{html.escape(title)}: EPDMS with 95% intervals, sub-scores, EPDMS per type"
+            f'<figure><img class="plot" alt="{rh.esc(title)}" src="data:image/png;base64,{figure}"/>'
+            f"<figcaption>{rh.esc(title)}: EPDMS with 95% intervals, sub-scores, EPDMS per type"
             "</figcaption></figure>"
         )
     return "".join(body), entry
@@ -442,11 +443,11 @@ def _walk_group(out: Path, rows: Sequence[dict[str, Any]], index: int) -> tuple[
 
 def _contents(cells: Sequence[dict[str, Any]]) -> str:
     links = [
-        f'<a href="#group-{i}">{html.escape(heading(suite, rows))}</a>'
+        f'<a href="#group-{i}">{rh.esc(heading(suite, rows))}</a>'
         for i, ((suite, _), rows) in enumerate(groups(cells).items())
     ]
     entries = {c["entry"]: _entry_dir(c) for c in cells}
-    reports = [f'<a href="{html.escape(d)}/{REPORT_NAME}">{html.escape(e)}</a>' for e, d in entries.items()]
+    reports = [f'<a href="{rh.esc(d)}/{REPORT_NAME}">{rh.esc(e)}</a>' for e, d in entries.items()]
     return (
         f'<p>Tables: {" · ".join(links)} · <a href="{COMPARE_NAME}">entries side by side</a></p>'
         f"<p>Run reports (every scene, playable): {' · '.join(reports)}</p>"

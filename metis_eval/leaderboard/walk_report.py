@@ -9,13 +9,13 @@ is safe nowhere). An empty category is ``None`` in the JSON and CSV and a dash i
 
 from __future__ import annotations
 
-import html
 from collections.abc import Sequence
 from typing import Any
 
 from metis_eval.report import html as rh
 from metis_eval.report.compare import COMPARE_NAME
 from metis_eval.report.walk_report import EVENTS, summary_table
+from metis_eval.text import printable
 from metis_eval.walking.run import PAPER_COLUMNS, citywalk_markdown, closed_markdown
 from metis_eval.walking.summary import RATES, citywalk_table
 
@@ -72,7 +72,7 @@ def csv_row(cell: dict[str, Any]) -> list[str]:
     values += [table.get("maoe", {}).get(c) for c in PAPER_COLUMNS]
     values += [table.get("arrival_accuracy")] + [rates.get(k) for k in RATES] + [rates.get("final_distance_m")]
     head = [cell["entry"], cell["agent"], cell["suite"], cell["mode"], summary["num_scenes"]]
-    return [*map(str, head), f"{summary['coverage']:.6f}", *("" if v is None else f"{v:.6f}" for v in values)]
+    return [*map(printable, head), f"{summary['coverage']:.6f}", *("" if v is None else f"{v:.6f}" for v in values)]
 
 
 def _number(value: float | None, digits: int) -> str:
@@ -86,8 +86,8 @@ def html_table(rows: Sequence[dict[str, Any]], table_id: str, run_href) -> str:
 
 
 def _entry_cell(cell: dict[str, Any], href: str) -> str:
-    name = html.escape(cell["entry"])
-    return f'<td data-v="{name}"><a href="{html.escape(href)}">{name}</a></td>'
+    name = rh.esc(cell["entry"])
+    return f'<td data-v="{name}"><a href="{rh.esc(href)}">{name}</a></td>'
 
 
 WALK_COLUMNS = {
@@ -147,10 +147,10 @@ def walk_group(rows: Sequence[dict[str, Any]], stored: list[dict], pages, index:
         kind = next(r.scenario_type for r in found if r is not None)
         cells = [rh.cell(walk_id), rh.cell(kind)]
         for row, link in zip(found, links, strict=True):
-            text = html.escape(_short(row, mode))
-            cells.append(rh.cell(f'<a href="{html.escape(link)}">{text}</a>' if link else text, text, raw=True))
+            text = rh.esc(_short(row, mode))
+            cells.append(rh.cell(f'<a href="{rh.esc(link)}">{text}</a>' if link else text, text, raw=True))
         compare = f'<a href="{COMPARE_NAME}#cell={index}&amp;scene={number}&amp;e={chosen}">compare</a>'
-        body.append(f'<tr data-type="{html.escape(kind)}">{"".join(cells)}{rh.cell(compare, "", raw=True)}</tr>')
+        body.append(f'<tr data-type="{rh.esc(kind)}">{"".join(cells)}{rh.cell(compare, "", raw=True)}</tr>')
         values = [None if r is None else {"outcome": r.outcome, "texts": walk_texts(r, mode)} for r in found]
         scores = [_short(r, mode) for r in found]
         scenes.append({"id": walk_id, "type": kind, "pages": links, "scores": scores, "values": values})

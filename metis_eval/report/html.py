@@ -2,8 +2,9 @@
 
 Every page is one self-contained file: CSS and JavaScript inline, images as data URIs, nothing
 fetched from anywhere. Text that comes from data (scene ids, entry names, error messages) goes
-through :func:`esc`; JSON embedded in a page goes through :func:`json_script`. Output depends on
-its inputs alone (no clock, no random order), so the same run gives the same bytes.
+through :func:`esc` (HTML-escaped, control characters written as escapes); JSON embedded in a
+page goes through :func:`json_script`. Output depends on its inputs alone (no clock, no random
+order), so the same run gives the same bytes.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from metis_eval.report.assets import BASE_CSS, TABLE_JS
+from metis_eval.text import printable
 
 # What each column means, as README.md's Scoring tables say it (shown on every page).
 ABBREVIATIONS: tuple[tuple[str, str], ...] = (
@@ -47,8 +49,12 @@ VIRIDIS = ((68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231,
 
 
 def esc(value: Any) -> str:
-    """HTML-escaped text of ``value`` (quotes included, so it is safe in attributes too)."""
-    return html.escape(str(value), quote=True)
+    """HTML-escaped, printable text of ``value`` (quotes included, so it is safe in attributes too).
+
+    Control characters are written as escapes first (:func:`metis_eval.text.printable`): a page's
+    text never holds a raw terminal escape sequence, in a browser or under ``cat``.
+    """
+    return html.escape(printable(value), quote=True)
 
 
 def json_script(element_id: str, data: Any) -> str:

@@ -13,6 +13,7 @@ import numpy as np
 
 from metis_eval.rollout import HEADLINE, OUTCOMES
 from metis_eval.runs.store import SceneRow
+from metis_eval.text import printable
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -30,7 +31,9 @@ def summarize(rows: Sequence[SceneRow], *, expected: int | None = None) -> dict[
         ``epdms``, ``pdms``, ``coverage``, ``num_scenes``, ``outcomes`` (count per typed outcome),
         ``subscores`` (means over all scenes, failed = 0), ``stages`` (mean EPDMS per stage over
         scored scenes), ``by_type`` (EPDMS and count per scenario type) and ``failed`` (id,
-        outcome and error of every scene that did not score).
+        outcome and error of every scene that did not score; the id and error are data, so their
+        control characters are written as escapes, :func:`metis_eval.text.printable`: every table,
+        report and error line made from the summary prints them safely).
     """
     num = max(len(rows), expected or 0)
     scored = [r for r in rows if r.outcome == "scored"]
@@ -56,7 +59,9 @@ def summarize(rows: Sequence[SceneRow], *, expected: int | None = None) -> dict[
         "stages": {k: _mean(v) for k, v in sorted(stages.items())},
         "by_type": {k: {"epdms": _mean(v), "num_scenes": len(v)} for k, v in sorted(by_type.items())},
         "failed": [
-            {"scene_id": r.scene_id, "outcome": r.outcome, "error": r.error} for r in rows if r.outcome != "scored"
+            {"scene_id": printable(r.scene_id), "outcome": r.outcome, "error": printable(r.error)}
+            for r in rows
+            if r.outcome != "scored"
         ],
     }
 

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from metis_eval.rollout.results import SceneResult
+from metis_eval.text import printable
 from metis_eval.walking.rollout import WalkOptions, walk_scenes
 from metis_eval.walking.summary import summarize_walks
 from metrics.citywalk import CATEGORIES, CityWalkTable
@@ -87,8 +88,10 @@ def citywalk_markdown(rows: Sequence[tuple[str, CityWalkTable]]) -> str:
     head = ["method", "metric", *[c.capitalize() if c in CATEGORIES else c for c in PAPER_COLUMNS]]
     shares = ["", "samples", "", *[f"{100 * share[c]:.0f}%" for c in CATEGORIES], "100%"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), "| " + " | ".join(shares) + " |"]
-    for name, table in rows:
-        lines.append("| " + " | ".join([name, "L2 (m)", *[_number(table.l2[c], 2) for c in PAPER_COLUMNS]]) + " |")
+    for name, table in rows:  # a method's name is data (an agent's own name): printed, never obeyed
+        lines.append(
+            "| " + " | ".join([printable(name), "L2 (m)", *[_number(table.l2[c], 2) for c in PAPER_COLUMNS]]) + " |"
+        )
         lines.append("| " + " | ".join(["", "MAOE (deg)", *[_number(table.maoe[c], 1) for c in PAPER_COLUMNS]]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -110,7 +113,7 @@ def closed_markdown(rows: Sequence[tuple[str, dict[str, float]]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, rates in rows:
         cells = [f"{100 * rates[key]:.1f}" for key, _ in CLOSED_COLUMNS]
-        lines.append("| " + " | ".join([name, *cells, _number(rates["final_distance_m"], 2)]) + " |")
+        lines.append("| " + " | ".join([printable(name), *cells, _number(rates["final_distance_m"], 2)]) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -2,7 +2,8 @@
 
 Every scene counts. An open-loop scene whose agent failed counts as standing still at each of its
 samples (its row keeps them), a closed-loop one as arrived at nothing and safe nowhere; a scene
-that could not even be read has no samples and lowers the coverage, named in ``failed``. Values
+that could not even be read has no samples and lowers the coverage, named in ``failed`` (its
+id and error with control characters escaped, :func:`metis_eval.text.printable`). Values
 are fractions (rates) and metres/degrees (CityWalker); an empty category is ``None``, never NaN,
 so the JSON parses with any strict reader.
 """
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from metis_eval.rollout.results import OUTCOMES
+from metis_eval.text import printable
 from metis_eval.walking import evaluate as ev
 from metis_eval.walking.rollout import CLOSED_EVENTS, open_scene
 from metrics.citywalk import CityWalkTable, aggregate
@@ -79,7 +81,9 @@ def summarize_walks(rows: Sequence, *, mode: str, expected: int | None = None) -
         "coverage": sum(r.outcome == "scored" for r in rows) / num if num else 0.0,
         "outcomes": dict(outcomes),
         "failed": [
-            {"scene_id": r.scene_id, "outcome": r.outcome, "error": r.error} for r in rows if r.outcome != "scored"
+            {"scene_id": printable(r.scene_id), "outcome": r.outcome, "error": printable(r.error)}
+            for r in rows
+            if r.outcome != "scored"
         ],
     }
     if mode == "open-loop":
