@@ -7,7 +7,7 @@ topic                      schema                        content
 /rollout/stage             metis_eval.RolloutStage       a closed-loop stage's start: ego, agents, history
 /rollout/step              metis_eval.RolloutStep        a closed-loop plan, the ticks it drove, step scores
 /rollout/frame             metis_eval.RolloutFrame       a pseudo-mode frame: its plan and one-shot scores
-/rollout/result            metis_eval.RolloutResult      the scene's outcome, per-stage and final scores
+/rollout/result            metis_eval.RolloutResult      outcome, per-stage and final scores, the agent
 /map                       foxglove.SceneUpdate          lanes, areas, route (once, persistent)
 /scene                     foxglove.SceneUpdate          ego, agents, lights, plan (every 0.1 s slot)
 /tf                        foxglove.FrameTransform       world -> ego (history and every tick; pseudo: a frame each)
@@ -56,12 +56,22 @@ Version: ``FORMAT_VERSION`` covers what readers and re-scoring read (the ``/roll
 channels and the attachment). Frames, lifetimes, slots, write order and which channels are
 declared changed without a bump: they are Foxglove presentation or container layout, and files
 of every layout read the same (a reader finds an absent channel empty).
+
+Who drove: ``/rollout/result`` repeats the header's agent identity (``AGENT_IDENTITY``: the
+agent's name, its options, its checkpoint's sha256) as its ``agent`` object, so a header edited
+after the run disagrees with the result and ``replay --rescore`` names the field. The field is
+optional to the reader (files from before it read as they did) but not to re-scoring, which
+cannot say who drove a file without it.
 """
 
 from __future__ import annotations
 
 from scenarios.foxglove import SCENE_FRAME as SCENE_FRAME  # re-exported: recordings draw in it
 from scenarios.mcap_util import json_schema
+
+AGENT_IDENTITY = ("agent", "agent_options", "checkpoint_sha256")
+"""The header's fields that say who drove: ``/rollout/result``'s ``agent`` repeats them, and
+``replay --rescore`` fails naming any of them on which the two records disagree."""
 
 FORMAT = "metis-eval/rollout"
 FORMAT_VERSION = 1
@@ -157,7 +167,11 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
                 "subscores": _OBJ,
                 "stages": {"type": "array", "items": _OBJ},
                 "wall_s": _NUM,
+                "agent": _OBJ,
             },
+            # "agent" is not required: a file recorded before it was added still reads (and
+            # fails --rescore's identity check, which names the missing field)
+            required=["outcome", "error", "epdms", "pdms", "subscores", "stages", "wall_s"],
         ),
     ),
 }

@@ -21,7 +21,6 @@ import datetime
 import io
 import itertools
 import os
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -34,8 +33,10 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from agents.base import Agent
 from metis_eval import __version__
 from metis_eval.env import core
+from metis_eval.names import safe_name
 from metis_eval.recording import viewer
 from metis_eval.recording.format import (
+    AGENT_IDENTITY,
     FORMAT,
     FORMAT_VERSION,
     PROFILE,
@@ -65,14 +66,6 @@ PROTO_TOPICS = {
 """The Foxglove channels of recordings (driving and walking) and their message types."""
 PREDICTED_KEY = "predicted_frames"
 """A plan's ``info`` entry with (T, H, W, 3) uint8 predicted future frames (Metis with-video)."""
-
-_SAFE = re.compile(r"[^A-Za-z0-9._-]")
-
-
-def safe_name(name: str) -> str:
-    """A file-name-safe version of a scene id: no separators, no leading dots, at most 120 chars."""
-    cleaned = _SAFE.sub("_", name).lstrip(".") or "_"
-    return cleaned[:120]
 
 
 def recording_path(out_dir: str | os.PathLike, scene_id: str, mode: str) -> Path:
@@ -213,6 +206,7 @@ class SceneWriter:
         self._sensor: FrontCamera | None = None
         self._pending: list = []  # pseudo-mode frame events, written sorted when the scene ends
         self.pseudo = header["mode"] == "pseudo"
+        self.identity = {key: header[key] for key in AGENT_IDENTITY}  # repeated in the result
         self.writer.add_metadata(FORMAT, self._metadata(header))
         self._json("/rollout/header", header, 0)
         self.writer.flush()  # the header's chunk goes first: a file cut anywhere later still names its run
@@ -404,7 +398,7 @@ class SceneWriter:
         if self.pseudo:
             self._write_frames()
         end = max(self.scenario.num_steps, 1) * STEP_NS
-        self._json("/rollout/result", result_dict(result), end)
+        self._json("/rollout/result", {**result_dict(result), "agent": self.identity}, end)
         self.writer.finish()
         self.stream.close()
         os.replace(self.part, self.path)

@@ -1,10 +1,11 @@
 """Re-score a recording from what it holds: the embedded scenario and the recorded states.
 
-Closed loop: each stage's world is rebuilt from the recorded ego ticks, agent snapshots and
-plans; every plan is re-tracked from where it was issued and must reproduce the recorded ticks;
-each plan's one-shot sub-scores, each stage's scores and the scene's are recomputed and compared
-with the recorded values exactly (JSON keeps floats exact). Pseudo mode re-runs NAVSIM's
-two-stage scoring on the recorded plans.
+First the agent identity: the header's agent, options and checkpoint must be the ones the
+scene's result records. Closed loop: each stage's world is rebuilt from the recorded ego ticks,
+agent snapshots and plans; every plan is re-tracked from where it was issued and must reproduce
+the recorded ticks; each plan's one-shot sub-scores, each stage's scores and the scene's are
+recomputed and compared with the recorded values exactly (JSON keeps floats exact). Pseudo mode
+re-runs NAVSIM's two-stage scoring on the recorded plans.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from metis_eval.env import core
 from metis_eval.env.config import EnvConfig
+from metis_eval.recording.format import AGENT_IDENTITY
 from metis_eval.recording.reader import Recording, StageStart, StepRecord
 from metis_eval.rollout import RolloutOptions, StageResult, pseudo_result, score_terminated
 from metrics.aggregate import closed_loop_scene
@@ -60,6 +62,12 @@ class _Compare:
         for key in sorted(set(recorded) | set(recomputed)):
             self.value(f"{where}.{key}", recorded.get(key), None if key not in recomputed else float(recomputed[key]))
 
+    def agree(self, where: str, header: Any, other: Any, what: str) -> None:
+        """Two records of the same file that must say the same (no value is recomputed)."""
+        self.checked += 1
+        if not _same(header, other):
+            self.differences.append(f"{where}: the header says {header!r}, {what} {other!r}")
+
     def array(self, where: str, recorded: np.ndarray, recomputed: np.ndarray) -> None:
         self.checked += 1
         if recorded.shape != recomputed.shape or not np.array_equal(recorded, recomputed):
@@ -102,11 +110,32 @@ def rescore(recording: Recording) -> Rescored:
     if recording.result is None:
         raise ValueError(f"{recording.path}: no recorded result (the file ends before the scene did)")
     compare = _Compare()
+    _compare_identity(recording, compare)
     if recording.mode == "pseudo":
         epdms, pdms = _rescore_pseudo(recording, compare)
     else:
         epdms, pdms = _rescore_closed_loop(recording, compare)
     return Rescored(tuple(compare.differences), epdms, pdms, compare.checked)
+
+
+def _compare_identity(recording: Recording, compare: _Compare) -> None:
+    """The header's agent, options and checkpoint against the ones the scene's result records.
+
+    Nothing re-scores who drove, so a header edited after the run (another agent's name, other
+    options, another checkpoint) would otherwise pass; the result repeats them
+    (:data:`~metis_eval.recording.format.AGENT_IDENTITY`), and a result without them (a file
+    from before they were recorded) cannot vouch for the header, which is a difference too.
+    """
+    identity = recording.result.get("agent")
+    if not isinstance(identity, dict):
+        compare.checked += 1
+        compare.differences.append(
+            f"result.agent: expected the agent identity ({', '.join(AGENT_IDENTITY)}) the header is checked "
+            f"against, found {identity!r}"
+        )
+        return
+    for key in AGENT_IDENTITY:
+        compare.agree(f"header.{key}", recording.header.get(key), identity.get(key), f"the result's agent.{key} says")
 
 
 def _rescore_pseudo(recording: Recording, compare: _Compare) -> tuple[float | None, float | None]:

@@ -40,7 +40,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from metis_eval import __version__
 from metis_eval.recording import viewer
-from metis_eval.recording.format import SCENARIO_ATTACHMENT, SCENE_FRAME, TIME_BASE
+from metis_eval.recording.format import AGENT_IDENTITY, SCENARIO_ATTACHMENT, SCENE_FRAME, TIME_BASE
 from metis_eval.recording.reader import decode_json_channels
 from metis_eval.recording.recorder import PROTO_TOPICS, STEP_NS, jpeg, recording_path
 from metis_eval.walking import evaluate as ev
@@ -93,7 +93,11 @@ WALK_SCHEMAS: dict[str, tuple[str, bytes]] = {
         json_schema("WalkPlan", {"step": _INT, "pose": _NUMS, "waypoints": _MATRIX, "arrived": _BOOL}),
     ),
     "/walk/pose": ("metis_eval.WalkPose", json_schema("WalkPose", {"step": _INT, "pose": _NUMS})),
-    "/walk/result": ("metis_eval.WalkResult", json_schema("WalkResult", {"mode": _STR, "result": _OBJ})),
+    # "agent" repeats the header's agent identity (optional to readers: files from before it still read)
+    "/walk/result": (
+        "metis_eval.WalkResult",
+        json_schema("WalkResult", {"mode": _STR, "result": _OBJ, "agent": _OBJ}, required=["mode", "result"]),
+    ),
 }
 
 
@@ -130,6 +134,7 @@ class _WalkWriter:
 
     def __init__(self, path: Path, scenario: Scenario, header: dict[str, Any]) -> None:
         self.path, self.scenario = path, scenario
+        self.identity = {key: header.get(key) for key in AGENT_IDENTITY}  # repeated in the result
         self.part = path.with_name(path.name + ".part")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.stream = self.part.open("wb")
@@ -182,7 +187,8 @@ class _WalkWriter:
         self.proto("/camera", message, ns)
 
     def finish(self, mode: str, result: dict[str, Any]) -> Path:
-        self.json("/walk/result", {"mode": mode, "result": result}, self.scenario.num_steps * STEP_NS)
+        message = {"mode": mode, "result": result, "agent": self.identity}
+        self.json("/walk/result", message, self.scenario.num_steps * STEP_NS)
         self.writer.finish()
         self.stream.close()
         os.replace(self.part, self.path)
@@ -282,6 +288,7 @@ class WalkRecording:
         poses: (T', 3) closed loop: the walker at every step from the current one (else empty).
         result: The ``/walk/result`` message's result.
         num_images: Camera frames in the file.
+        identity: The agent identity the result repeats from the header (None in older files).
     """
 
     path: Path
@@ -291,6 +298,7 @@ class WalkRecording:
     poses: np.ndarray
     result: dict[str, Any]
     num_images: int
+    identity: dict[str, Any] | None = None
 
     @property
     def mode(self) -> str:
@@ -340,9 +348,9 @@ def read_walk(path: str | os.PathLike) -> WalkRecording:
         for d in by_topic["/walk/plan"]
     )
     poses = np.array([d["pose"] for d in by_topic["/walk/pose"]], dtype=np.float64).reshape(-1, 3)
-    result = _one(path, by_topic, "/walk/result")["result"]
+    ended = _one(path, by_topic, "/walk/result")
     images = sum(1 for m in messages if m.topic == "/camera")
-    return WalkRecording(path, header, scenario, plans, poses, result, images)
+    return WalkRecording(path, header, scenario, plans, poses, ended["result"], images, ended.get("agent"))
 
 
 def read_walk_images(path: str | os.PathLike) -> list[tuple[int, bytes]]:
@@ -401,7 +409,12 @@ class WalkRescored:
 
 
 def rescore_walk(recording: WalkRecording) -> WalkRescored:
-    """Recompute the recorded scores from the file alone and compare them exactly."""
+    """Recompute the recorded scores from the file alone and compare them exactly.
+
+    First the agent identity: the header's agent, options and checkpoint must be the ones the
+    result records (a file without them cannot vouch for its header: a difference too).
+    """
+    who = _identity_differences(recording)
     if recording.mode == "open-loop":
         result = _rescore_open(recording)
     else:
@@ -410,13 +423,26 @@ def rescore_walk(recording: WalkRecording) -> WalkRescored:
         poses = np.column_stack([walk.positions, walk.headings])
         if not np.array_equal(poses, recording.poses):
             diff = np.abs(poses - recording.poses).max() if poses.shape == recording.poses.shape else "shape"
-            return WalkRescored(recording.path, recording.mode, (f"poses: replayed walk differs ({diff})",), result)
-    mismatches = tuple(
+            differences = (*who, f"poses: replayed walk differs ({diff})")
+            return WalkRescored(recording.path, recording.mode, differences, result)
+    mismatches = who + tuple(
         f"{key}: recorded {recording.result.get(key)!r}, recomputed {value!r}"
         for key, value in result.items()
         if recording.result.get(key) != value
     )
     return WalkRescored(recording.path, recording.mode, mismatches, result)
+
+
+def _identity_differences(recording: WalkRecording) -> tuple[str, ...]:
+    if not isinstance(recording.identity, dict):
+        wanted = ", ".join(AGENT_IDENTITY)
+        return (f"result.agent: expected the agent identity ({wanted}) the header is checked against, found None",)
+    return tuple(
+        f"header.{key}: the header says {recording.header.get(key)!r}, the result's agent.{key} says "
+        f"{recording.identity.get(key)!r}"
+        for key in AGENT_IDENTITY
+        if recording.header.get(key) != recording.identity.get(key)
+    )
 
 
 def _rescore_open(recording: WalkRecording) -> dict[str, Any]:
