@@ -16,6 +16,7 @@ import functools
 import json
 import os
 import re
+import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -25,6 +26,7 @@ import typer
 
 if TYPE_CHECKING:
     from rich.console import Console
+    from typer._click.exceptions import ClickException
 
 
 # The one stderr console of the CLI: progress bars and error lines share it, so an error printed
@@ -81,7 +83,11 @@ def error_line(message: str) -> None:
     """Print ``error: <message>`` on stderr as exactly one line (newlines in the message are folded)."""
     from rich.text import Text
 
-    console().print(Text.assemble(("error:", "bold red"), " ", _folded(message)))
+    from metis_eval.text import printable
+
+    # Folded first (a message's own newlines become one line), then every control character the
+    # data may hold (an agent's error with escape sequences) is written visibly, never sent raw.
+    console().print(Text.assemble(("error:", "bold red"), " ", printable(_folded(message))))
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -99,6 +105,43 @@ def fail(message: str, code: int = 2) -> NoReturn:
     if state is not None and state["json"] and not state["printed"]:
         print_json({"error": _folded(message)})
     raise typer.Exit(code)
+
+
+def usage_failure(err: ClickException) -> NoReturn:
+    """Report an option or argument click refused (a range, a type, an unknown option) as :func:`fail` does.
+
+    One ``error:`` line with click's own message and where help is, instead of click's usage
+    box; the exit code is click's (2 for a usage error).
+
+    Raises:
+        typer.Exit: Always.
+    """
+    message = err.format_message()
+    ctx = getattr(err, "ctx", None)
+    if ctx is not None and ctx.command.get_help_option(ctx) is not None:
+        message = f"{message.rstrip().rstrip('.')} (see '{ctx.command_path} {ctx.help_option_names[0]}')"
+    try:
+        fail(message, err.exit_code)
+    finally:
+        # A refused option never reaches the command, whose context would forget its --format
+        # on closing: forget it here, so the next command run in this process starts clean.
+        _OUTPUT.set(None)
+
+
+# Errors of the library that mean "this input cannot be used" and name the file and the problem,
+# which a command may let through: the command group prints them as one line (exit 2), as
+# :func:`fail` would, rather than as a traceback. Listed as (module, class) so that nothing is
+# imported to check: an error of a module that was never imported cannot have been raised.
+REFUSED_INPUTS = (("metis_eval.runs.store", "ResultStoreError"),)
+
+
+def refused_input(err: BaseException) -> bool:
+    """Whether ``err`` is one of :data:`REFUSED_INPUTS`."""
+    for module_name, class_name in REFUSED_INPUTS:
+        kind = getattr(sys.modules.get(module_name), class_name, None)
+        if kind is not None and isinstance(err, kind):
+            return True
+    return False
 
 
 def message_of(err: BaseException) -> str:

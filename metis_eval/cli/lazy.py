@@ -5,19 +5,29 @@ its one-line help) without importing any of them: the command modules pull in ri
 bars and tables, and the commands' options cost typer an inspection of each signature. A test
 (``tests/metis_eval/test_cli_startup.py``) holds each one-line help equal to the help typer
 derives from the command itself, so the table cannot drift from the commands.
+
+Every command's refusals are one ``error:`` line (:mod:`metis_eval.cli.errors`): the group also
+prints so what click refuses before a command runs (a value out of an option's range, an unknown
+option, a missing argument) and the library's refused inputs a command lets through
+(:data:`metis_eval.cli.errors.REFUSED_INPUTS`), never click's usage box or a traceback.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from difflib import get_close_matches
+from typing import Any
 
 import typer
 import typer.main
 from typer._click import Command, HelpFormatter  # the click that typer vendors (>= 0.26)
-from typer._click.exceptions import UsageError
+from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
 from typer.core import TyperGroup
+
+from metis_eval.cli.errors import fail, message_of, refused_input, usage_failure
 
 
 @dataclass(frozen=True)
@@ -80,8 +90,42 @@ def load_command(name: str) -> Command:
     return typer.main.get_command(holder)
 
 
+@contextlib.contextmanager
+def one_line_errors() -> Iterator[None]:
+    """Turn click's refusals and the library's refused inputs into one ``error:`` line and an exit code.
+
+    ``no_args_is_help`` is left to click: it prints the help, which is what was asked for.
+
+    Raises:
+        typer.Exit: For a refusal (click's exit code, 2 for a usage error; 2 for a refused input).
+    """
+    try:
+        yield
+    except NoArgsIsHelpError:
+        raise
+    except ClickException as err:
+        usage_failure(err)
+    except Exception as err:
+        if not refused_input(err):
+            raise  # a bug: its traceback is what helps
+        fail(message_of(err))
+
+
 class LazyGroup(TyperGroup):
-    """A typer group whose commands in :data:`COMMANDS` are loaded on first use."""
+    """A typer group whose commands in :data:`COMMANDS` are loaded on first use.
+
+    Its parsing and its commands run under :func:`one_line_errors`.
+    """
+
+    def make_context(self, info_name: str | None, args: list[str], parent=None, **extra: Any) -> typer.Context:
+        """As click's, with a refused option or argument of the group itself as one error line."""
+        with one_line_errors():
+            return super().make_context(info_name, args, parent, **extra)
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        """As click's, with whatever the subcommand refuses as one error line."""
+        with one_line_errors():
+            return super().invoke(ctx)
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
         """The lazy commands in table order, then the ones registered on the group itself."""

@@ -15,7 +15,16 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from metis_eval.cli.errors import FormatOption, console, error_line, fail, message_of, one_of, print_json
+from metis_eval.cli.errors import (
+    FormatOption,
+    check_out_file,
+    console,
+    error_line,
+    fail,
+    message_of,
+    one_of,
+    print_json,
+)
 from metis_eval.cli.plain import columns
 
 if TYPE_CHECKING:
@@ -24,6 +33,14 @@ if TYPE_CHECKING:
     from scenarios.suites import Suite
 
 app = typer.Typer(help="Generate, list and inspect scenario suites.", no_args_is_help=True)
+
+MAX_GENERATED_SCENES = 100_000  # scenarios.suites.MAX_SCENES, not imported here (--help stays light)
+"""The most scenes ``scenarios generate --num`` makes for one suite (a test holds it equal to the library's).
+
+Scene ``i`` of a suite is seeded ``seed * 10_000_000 + i * 100 + attempt`` and named with a
+five-digit index (``mini-00003-cut_in``): past 100000 scenes one suite's seeds run into the next
+base seed's, and its ids stop sorting in scene order. The largest registered suite is far below.
+"""
 
 
 def _cells(*values: object) -> list[Text]:
@@ -36,7 +53,9 @@ def _cells(*values: object) -> list[Text]:
 @app.command()
 def generate(
     suite: Annotated[str, typer.Option(help="Suite: mini, navtest, navhard, town-mini, town-test, ...")],
-    num: Annotated[int | None, typer.Option(help="Number of scenes (default: the suite's).")] = None,
+    num: Annotated[
+        int | None, typer.Option(min=1, max=MAX_GENERATED_SCENES, help="Number of scenes (default: the suite's).")
+    ] = None,
     seed: Annotated[int | None, typer.Option(help="Base seed (default: the suite's).")] = None,
     out: Annotated[
         Path | None, typer.Option(help="Root directory (default: $METIS_EVAL_DATA or ./generated/scenarios).")
@@ -372,6 +391,8 @@ def show(
     from scenarios.mcap_io import read_scenario
     from scenarios.mcap_util import McapFileError
 
+    if png is not None:
+        check_out_file(png, f"--png {png}")  # before anything is read or printed
     try:
         if scene_id.endswith(".mcap"):
             scenario = read_scenario(scene_id)
@@ -389,9 +410,19 @@ def show(
             table.add_row(*_cells(key, value))
         Console().print(table)
     if png is not None:
-        from scenarios.plotting import plot_scenario
+        console().print(Text(f"wrote {_plot(scenario, png)}"))
 
-        console().print(Text(f"wrote {plot_scenario(scenario, png)}"))
+
+def _plot(scenario, png: Path) -> Path:
+    """Draw ``scenario`` to ``png``; a picture that cannot be written is one error line naming it."""
+    from scenarios.plotting import plot_scenario
+
+    try:
+        return plot_scenario(scenario, png)
+    except OSError as err:  # checked writable above, but the disk may fill or the folder change
+        fail(f"--png {png}: could not be written ({err.strerror or err})")
+    except ValueError as err:  # matplotlib: an extension it has no format for
+        fail(f"--png {png}: {err}")
 
 
 def scene_summary(scenario) -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import traceback
 from typing import Any, Protocol
 
@@ -17,6 +18,32 @@ from scenarios.scenario import Scenario
 
 OUTCOMES = ("scored", "agent_error", "timeout", "data_error", "sim_error")
 HEADLINE = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+
+
+MAX_STEP_TIMEOUT_S = 86400.0
+"""The longest step timeout a run takes, in seconds (one day).
+
+A planning call that needs longer is a hang, not a plan; and a worker arms its deadline with
+``signal.setitimer``, which overflows on huge values (``1e300`` failed every scene's ``reset``
+with ``OverflowError`` instead of being refused).
+"""
+
+
+def check_step_timeout(seconds: float, field: str = "step_timeout") -> None:
+    """Refuse a step timeout that is not finite, not positive or above :data:`MAX_STEP_TIMEOUT_S`.
+
+    Args:
+        seconds: The timeout given.
+        field: How the message names it.
+
+    Raises:
+        ValueError: Naming the field, what was expected and what was found.
+    """
+    # A worker that never times out could never be ended from outside either.
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_STEP_TIMEOUT_S):
+        raise ValueError(
+            f"{field}: expected finite seconds > 0 and at most {MAX_STEP_TIMEOUT_S:g} (one day), found {seconds}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +91,8 @@ class RolloutOptions:
             raise ValueError("RolloutOptions.protocol: closed loop always drives two stages; use protocol='two-stage'")
         if self.batch_size < 1:
             raise ValueError(f"RolloutOptions.batch_size: expected >= 1, found {self.batch_size}")
+        if self.step_timeout is not None:
+            check_step_timeout(self.step_timeout, "RolloutOptions.step_timeout")
 
     @property
     def scoring(self) -> ScoringOptions:

@@ -9,6 +9,7 @@ failures, see :func:`scenes_to_rerun`). Each row carries the sha256 of its own c
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -117,18 +118,81 @@ class TamperedRowError(ValueError):
     """A stored row's content does not match its digest."""
 
 
+class ResultStoreError(ValueError):
+    """A run directory's results database that cannot be used: the message names the file and why."""
+
+
+def _check_store_file(path: Path) -> None:
+    """Refuse a results database that is a symbolic link or not a regular file (a missing one is made).
+
+    A run directory's files are written in place: rows written through a link would land in
+    another run's database, and a resumed run would skip scenes that this directory never ran.
+
+    Raises:
+        ResultStoreError: Naming the file, what was expected and what was found.
+    """
+    if path.is_symlink():
+        raise ResultStoreError(
+            f"{path}: expected the run's results database as a regular file, found a symbolic link to "
+            f"{os.readlink(path)}; a run directory's files are written in place (copy the database instead)"
+        )
+    if path.exists() and not path.is_file():
+        kind = "a directory" if path.is_dir() else "something that is not a regular file"
+        raise ResultStoreError(f"{path}: expected the run's results database (a SQLite file), found {kind}")
+
+
+def _unusable(path: Path, err: sqlite3.DatabaseError) -> ResultStoreError:
+    """The error for a database SQLite refused: damaged or not SQLite at all, or one it cannot use now."""
+    if isinstance(err, sqlite3.OperationalError):  # locked, read-only, I/O: the file may be fine
+        return ResultStoreError(f"{path}: SQLite cannot use the run's results database ({err})")
+    return ResultStoreError(
+        f"{path}: expected the run's results database (SQLite), found a damaged file or one that is not "
+        f"SQLite ({err}); move it away to start this run directory afresh"
+    )
+
+
+def _named(method):
+    """Re-raise the SQLite errors of a :class:`ResultStore` method as :class:`ResultStoreError`, naming the file."""
+
+    @functools.wraps(method)
+    def wrapper(self: ResultStore, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(self, *args, **kwargs)
+        except sqlite3.DatabaseError as err:
+            raise _unusable(self.path, err) from err
+
+    return wrapper
+
+
 class ResultStore:
     """Rows of one run directory.
 
     Args:
         run_dir: The run directory (created if missing).
         timeout_s: How long to wait for another writer's lock.
+
+    Raises:
+        ResultStoreError: The database is a symbolic link, not a regular file, damaged, not a
+            SQLite file, of a schema this version does not read, or one SQLite cannot use (on
+            opening it or on any later read or write), naming the file.
     """
 
     def __init__(self, run_dir: str | os.PathLike, timeout_s: float = 60.0) -> None:
         self.path = Path(run_dir) / DB_NAME
+        _check_store_file(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+        try:
+            self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+        except sqlite3.DatabaseError as err:
+            raise _unusable(self.path, err) from err
+        try:
+            self._open()
+        except BaseException:
+            self._db.close()
+            raise
+
+    @_named
+    def _open(self) -> None:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a killed process
         self._create()
@@ -146,7 +210,9 @@ class ResultStore:
         if found == "3":
             self._migrate_from_3()
         elif found != str(SCHEMA_VERSION):
-            raise ValueError(f"{self.path}: results schema version {found}, this metis-eval reads {SCHEMA_VERSION}")
+            raise ResultStoreError(
+                f"{self.path}: results schema version {found}, this metis-eval reads {SCHEMA_VERSION}"
+            )
 
     def _migrate_from_3(self) -> None:
         """A version-3 store (driving only) gains the task columns; its rows and digests stay valid."""
@@ -165,14 +231,17 @@ class ResultStore:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @_named
     def register(self, config_hash: str, config: dict[str, Any]) -> None:
         """Remember a run config (idempotent)."""
         self._db.execute("INSERT OR IGNORE INTO runs VALUES (?, ?)", (config_hash, json.dumps(config, sort_keys=True)))
 
+    @_named
     def configs(self) -> dict[str, dict[str, Any]]:
         """Config hash -> config of every run in the store."""
         return {h: json.loads(c) for h, c in self._db.execute("SELECT config_hash, config FROM runs ORDER BY rowid")}
 
+    @_named
     def put(self, row: SceneRow) -> bool:
         """Commit a row; False if the scene already has one (it is never counted twice)."""
         values = [_encode(getattr(row, c)) for c in _COLUMNS[:-1]] + [row.digest()]
@@ -181,6 +250,7 @@ class ResultStore:
         )
         return cursor.rowcount == 1
 
+    @_named
     def replace(self, row: SceneRow) -> None:
         """Commit a row over the scene's earlier one (a retried failure)."""
         values = [_encode(getattr(row, c)) for c in _COLUMNS[:-1]] + [row.digest()]
@@ -188,6 +258,7 @@ class ResultStore:
             f"INSERT OR REPLACE INTO scenes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})", values
         )
 
+    @_named
     def finished(self, config_hash: str) -> set[str]:
         """Scene ids that already have a row."""
         rows = self._db.execute("SELECT scene_id FROM scenes WHERE config_hash = ?", (config_hash,))
@@ -197,6 +268,7 @@ class ResultStore:
         """Scene id -> EPDMS of a run's rows (a scene that did not score counts 0, as in every headline)."""
         return {row.scene_id: row.epdms if row.outcome == "scored" else 0.0 for row in self.rows(config_hash)}
 
+    @_named
     def rows(self, config_hash: str, *, check: bool = True) -> list[SceneRow]:
         """A run's rows in scene-id order.
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from metis_eval.rollout.acting import AGENT_FAILURES, AgentError, PlanTimeout, StepTimeout, deadline, reset_agent
-from metis_eval.rollout.results import SceneResult, describe
+from metis_eval.rollout.results import SceneResult, check_step_timeout, describe
 from metis_eval.walking import evaluate as ev
 from scenarios.scenario import Scenario
 from scenarios.walking import samples as smp
@@ -51,6 +51,8 @@ class WalkOptions:
     def __post_init__(self) -> None:
         if self.mode not in ("open-loop", "closed-loop"):
             raise ValueError(f"WalkOptions.mode: expected open-loop or closed-loop, found {self.mode!r}")
+        if self.step_timeout is not None:
+            check_step_timeout(self.step_timeout, "WalkOptions.step_timeout")
 
 
 class _Timed:
