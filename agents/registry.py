@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import SENSORS, Agent
-from agents.source_signature import SourceFactory, read_factory
+from agents.source_signature import SourceFactory, read_factory, read_file_factory
 
 AgentFactory = Callable[..., Agent]
 ENTRY_POINT_GROUP = "metis_eval.agents"
@@ -368,23 +368,36 @@ class AgentRegistry:
             target = self._factories[spec] = getattr(importlib.import_module(module), attribute)
         return target
 
-    def describe(self, spec: str) -> AgentInfo:
+    def describe(self, spec: str, imports: bool = True) -> AgentInfo:
         """The agent's summary and options (see :func:`describe`).
 
-        An agent registered as ``"module:attribute"`` whose module is not imported yet is read
-        from its source file (:func:`agents.source_signature.read_factory`), so ``agents list``
-        does not import torch or the scorer; one whose source does not settle its options (a
-        decorator, a computed default, ...) is imported and inspected.
+        An agent registered as ``"module:attribute"`` whose module is not imported yet, and an
+        agent file (``file.py:Class``), is read from its source
+        (:mod:`agents.source_signature`), so ``agents list`` does not import torch or the scorer
+        and a run's driver never imports an agent's module. One whose source does not settle its
+        options (a decorator, a computed default, ...) is imported and inspected, or, with
+        ``imports`` off (a run's driver), described as taking any option, untyped: its worker
+        builds it, and refuses what it does not take.
         """
         source = self._source(spec)
         if source is not None:
             return describe_source(source, spec)
+        if not imports and not self._imported(spec):
+            return AgentInfo(spec, "", (), open=True)
         return describe(self.factory(spec), spec)
 
+    def _imported(self, spec: str) -> bool:
+        """Whether describing ``spec`` needs no import of agent code (a registered, already imported factory)."""
+        if _is_file_spec(spec):
+            return False
+        target = self._factories.get(spec)
+        return target is not None and (not isinstance(target, str) or target.partition(":")[0] in sys.modules)
+
     def _source(self, spec: str) -> SourceFactory | None:
-        """The facts of a registered ``"module:attribute"`` from its source; None if imported or unreadable."""
-        if ":" in spec and spec.split(":", 1)[0].endswith(".py"):
-            return None  # a file spec: loading it is how its errors are reported
+        """A registered ``"module:attribute"`` or agent file read from source (None: imported or unreadable)."""
+        if _is_file_spec(spec):
+            path, _, attribute = spec.rpartition(":")
+            return read_file_factory(Path(path), attribute)
         self._load_entry_points()
         target = self._factories.get(spec)
         if not isinstance(target, str):
@@ -430,11 +443,27 @@ def _load_from_file(spec: str) -> AgentFactory:
     if module_spec is None or module_spec.loader is None:
         raise ValueError(f"cannot import {path} as a Python module")
     module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
+    try:
+        module_spec.loader.exec_module(module)
+    except SyntaxError as err:  # IndentationError and TabError too
+        raise ValueError(_syntax_error(path, err, spec)) from err
     if not hasattr(module, class_name):
         found = [n for n in dir(module) if not n.startswith("_")]
         raise ValueError(f"{path} has no {class_name!r}; it defines {', '.join(found) or 'nothing public'}")
     return getattr(module, class_name)
+
+
+def _syntax_error(path: Path, err: SyntaxError, spec: str) -> str:
+    """The one line for an agent file Python cannot compile: the file, the line (and column), what is wrong.
+
+    Python's own message names the file only by its base name, and a file the agent file imports
+    may be the one at fault, so the file is the one the error names, else the agent file.
+    """
+    where = Path(err.filename) if err.filename and not err.filename.startswith("<") else path
+    line = f", line {err.lineno}" if err.lineno else ""
+    column = f", column {err.offset}" if err.lineno and err.offset else ""
+    via = "" if where == path else f" (imported by the agent file {path})"
+    return f"agent file {where}{line}{column}{via}: syntax error: {err.msg} (from {spec!r})"
 
 
 def _check_agent(agent: object, spec: str) -> None:
@@ -459,11 +488,22 @@ def make_agent(spec: str, **options: Any) -> Agent:
     return AGENTS.make(spec, **options)
 
 
-def describe_agent(spec: str) -> AgentInfo:
-    """An agent's summary and options, by name or file spec, without building it."""
+def describe_agent(spec: str, imports: bool = True) -> AgentInfo:
+    """An agent's summary and options, by name or file spec, without building it.
+
+    Args:
+        spec: A registered name or ``file.py:Class``.
+        imports: Whether agent code may be imported to read what its source does not settle
+            (off in a run's driver, which never imports an agent's module: see
+            :meth:`AgentRegistry.describe`).
+    """
     import agents.baselines  # noqa: F401 - registers the built-in agents
 
-    return AGENTS.describe(spec)
+    return AGENTS.describe(spec, imports)
+
+
+def _is_file_spec(spec: str) -> bool:
+    return ":" in spec and spec.rpartition(":")[0].endswith(".py")
 
 
 def agent_names() -> list[str]:

@@ -91,6 +91,19 @@ def read_factory(module: str, attribute: str) -> SourceFactory | None:
         return None
 
 
+def read_file_factory(path: Path, attribute: str) -> SourceFactory | None:
+    """The constructor facts of ``attribute`` in the agent file ``path`` (a ``file.py:Class`` spec), or None.
+
+    None when they need an import: the file is missing, does not parse, or its source does not
+    settle them (the import that builds the agent, in a worker, reports why in its own words).
+    """
+    try:
+        resolved = Path(path).resolve()
+        return _read(_parse_file(resolved.stem, resolved, resolved.stat().st_mtime_ns), attribute)
+    except (_NotStatic, OSError, SyntaxError, ValueError):
+        return None
+
+
 def _read(mod: _Module, attribute: str) -> SourceFactory:
     node = _definition(mod, attribute)
     if isinstance(node, ast.FunctionDef):

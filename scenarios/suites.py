@@ -366,6 +366,12 @@ def _pin_threads() -> None:
         os.environ[var] = "1"
 
 
+MAX_SCENES = 100_000
+"""The most scenes one generated suite holds: scene ``i`` is seeded ``seed * 10_000_000 + i * 100
++ attempt`` and named with a five-digit index, so past 100000 a suite's seeds run into the next
+base seed's and its ids stop sorting in scene order (``scenarios generate --num`` says so too)."""
+
+
 def generate_suite(
     name: str,
     *,
@@ -383,6 +389,8 @@ def generate_suite(
     Returns:
         The manifest path.
     """
+    if num_scenes is not None and not (isinstance(num_scenes, int) and 1 <= num_scenes <= MAX_SCENES):
+        raise ValueError(f"num_scenes: expected an integer from 1 to {MAX_SCENES}, found {num_scenes!r}")
     spec = suite_spec(name)
     spec = dataclasses.replace(spec, num_scenes=num_scenes or spec.num_scenes, seed=spec.seed if seed is None else seed)
     if spec.task == "walk":
@@ -474,13 +482,34 @@ class Suite:
         return self.root / self.row(scene_id)["file"]
 
     def load(self, scene_id: str) -> Scenario:
-        """Read a scene and check it against the manifest's content hash."""
+        """Read a scene and check it against its manifest row: its id, its type and its content hash.
+
+        Raises:
+            ValueError: Naming the file, the field, the manifest's value and the file's, if the
+                scene the file holds is not the one its manifest row describes.
+        """
         from scenarios.mcap_io import read_scenario
 
-        scenario = read_scenario(self.path(scene_id))
-        if scenario.content_hash != self.row(scene_id)["content_hash"]:
-            raise ValueError(f"{self.path(scene_id)}: content hash differs from {self.root / 'manifest.json'}")
+        path = self.path(scene_id)
+        scenario = read_scenario(path)
+        self._check_against_row(path, self.row(scene_id), scenario)
         return scenario
+
+    def _check_against_row(self, path: Path, row: dict, scenario: Scenario) -> None:
+        """Raise if ``scenario`` (read from ``path``) contradicts its manifest ``row``.
+
+        The id is checked first: a run keys its rows by the scene's own id, so a scene filed
+        under another id would be a row nobody asked for. A row without a ``type`` (older
+        manifests) is not checked for one.
+        """
+        found = {"id": scenario.id, "type": scenario.scenario_type.value, "content_hash": scenario.content_hash}
+        for field, value in found.items():
+            if field not in row or str(row[field]) == value:
+                continue
+            raise ValueError(
+                f"{path}: field {field!r} contradicts {self.root / 'manifest.json'}: "
+                f"the manifest says {row[field]!r}, the file holds {value!r}"
+            )
 
     def without_lane_graph(self, scene_ids: list[str] | None = None) -> list[str]:
         """Scenes whose map has no lane connectivity at all (imported logs only; the manifest says so)."""

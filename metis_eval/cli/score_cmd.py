@@ -6,6 +6,7 @@ the commands, never here: ``metis-eval --help`` imports this module and must sta
 
 from __future__ import annotations
 
+import contextlib
 import re
 import sys
 import time
@@ -29,6 +30,7 @@ from metis_eval.cli.errors import (
     message_of,
     print_json,
 )
+from metis_eval.text import printable
 
 if TYPE_CHECKING:
     from metis_eval.runs.config import Execution, ScoreConfig
@@ -105,36 +107,41 @@ def score(
     retry_failed: RetryFailedOption = False,
 ) -> None:
     """Score an agent on every scene of a suite; rerun the same command to resume."""
-    from metis_eval.runs.config import default_run_dir
+    from metis_eval.runs.guard import RunLock, RunLockedError, run_dir_name
 
-    config, execution = _configs(
-        {
-            "agent": agent,
-            "suite": suite,
-            "mode": mode,
-            "traffic": traffic,
-            "protocol": protocol,
-            "lqr": lqr,
-            "checkpoint": str(checkpoint) if checkpoint is not None else None,
-            "agent_options": _agent_options(agent, agent_option),
-            "root": str(root) if root is not None else None,
-            "num_scenes": num_scenes,
-            "record": record,
-            "step_scores": step_scores,
-            "step_timeout": step_timeout,
-        },
-        {
-            "workers": workers,
-            "batch_size": batch_size,
-            "backend": backend,
-            "address": address,
-            "threads": threads,
-            "gpus_per_worker": gpus_per_worker,
-        },
-    )
-    run_dir = out or default_run_dir(config)
+    run_dir = out or run_dir_name(agent, suite, mode)
     check_out_dir(run_dir, f"--out {run_dir}" if out is not None else f"the run directory {run_dir} (--out)")
-    result = execute(config, execution, run_dir, build_agent(config, execution.threads), retry_failed)
+    with contextlib.ExitStack() as held:
+        try:  # before the harness is imported: a second process on the directory is refused at once
+            held.enter_context(RunLock(run_dir))
+        except (RunLockedError, OSError) as err:
+            fail(message_of(err))
+        config, execution = _configs(
+            {
+                "agent": agent,
+                "suite": suite,
+                "mode": mode,
+                "traffic": traffic,
+                "protocol": protocol,
+                "lqr": lqr,
+                "checkpoint": str(checkpoint) if checkpoint is not None else None,
+                "agent_options": _agent_options(agent, agent_option),
+                "root": str(root) if root is not None else None,
+                "num_scenes": num_scenes,
+                "record": record,
+                "step_scores": step_scores,
+                "step_timeout": step_timeout,
+            },
+            {
+                "workers": workers,
+                "batch_size": batch_size,
+                "backend": backend,
+                "address": address,
+                "threads": threads,
+                "gpus_per_worker": gpus_per_worker,
+            },
+        )
+        result = execute(config, execution, run_dir, retry_failed=retry_failed)
     from metis_eval.report import after_run  # lazily: the report's imports are not start-up's
 
     console().print(Text(after_run(run_dir)))  # stderr: the rows are safe, a failed page is one line
@@ -193,7 +200,7 @@ def _agent_options(agent: str, texts: list[str] | None) -> tuple[tuple[str, Any]
     if not values:
         return ()
     try:
-        typed = describe_agent(agent).check(values, text=True)
+        typed = describe_agent(agent, imports=False).check(values, text=True)
     except AgentOptionError as err:
         fail(f"--agent-option {given[err.key]}: {err}")
     except (KeyError, ValueError, OSError, ImportError, SyntaxError) as err:  # the agent spec itself
@@ -201,30 +208,22 @@ def _agent_options(agent: str, texts: list[str] | None) -> tuple[tuple[str, Any]
     return tuple(sorted(typed.items()))
 
 
-def build_agent(config: ScoreConfig, threads: int):
-    """The run's agent, built before any scene so a bad option or checkpoint is a one-line error.
-
-    ``run`` would build it too; building it here lets a constructor's ``TypeError`` be read as
-    what it is (an option or checkpoint the agent does not take) without mistaking a
-    ``TypeError`` from deep inside a run for one.
-    """
-    from agents.registry import shown
-    from metis_eval.runs.execute import make_pinned
+def _build_failure(err, config: ScoreConfig) -> str:
+    """The error line for an agent its worker could not build, naming the option or checkpoint it refused."""
 
     def where(key: str) -> str:
+        from agents.registry import shown
+
         if key == "checkpoint" and config.checkpoint is not None:
             return f"--checkpoint {config.checkpoint}"
         return f"--agent-option {key}={shown(dict(config.agent_options)[key])}"
 
-    try:
-        return make_pinned(config, threads)
-    except (TypeError, ValueError, KeyError, OSError, RuntimeError) as err:
-        fail(build_error(err, config, where))
+    return build_error(err.cause, config, where)
 
 
 def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None, retry_failed: bool = False):
     """Run with a progress bar (scenes/s and ETA); errors before the first scene exit with code 2."""
-    from metis_eval.runs.execute import run, traffic_warning
+    from metis_eval.runs.execute import AgentBuildError, run, traffic_warning
 
     try:
         warning = traffic_warning(config)
@@ -254,6 +253,8 @@ def execute(config: ScoreConfig, execution: Execution, run_dir: Path, agent=None
 
         try:
             result = run(config, execution, run_dir, progress=progress, agent=agent, retry_failed=retry_failed)
+        except AgentBuildError as err:
+            fail(_build_failure(err, config))
         except (ValueError, KeyError, OSError, RuntimeError) as err:
             fail(message_of(err))
     if result.skipped:
@@ -290,7 +291,7 @@ def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
         return
     pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
     coverage = f"{round(summary['coverage'] * summary['num_scenes'])}/{summary['num_scenes']}"
-    table = Table("EPDMS", "PDMS", "coverage", *[k.upper() for k in HEADLINE], title=Text(title))
+    table = Table("EPDMS", "PDMS", "coverage", *[k.upper() for k in HEADLINE], title=Text(printable(title)))
     table.add_row(
         pct(summary["epdms"]), pct(summary["pdms"]), coverage, *[pct(summary["subscores"][k]) for k in HEADLINE]
     )
@@ -305,7 +306,9 @@ def print_summary(summary: dict[str, Any], title: str, result=None) -> None:
     outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items() if v)
     out.print(f"outcomes: {outcomes}   (a scene that did not score counts as 0)")
     for row in summary["failed"]:  # scene ids and error messages are data: never parsed as markup
-        out.print(Text.assemble("  ", (row["outcome"], "red"), f" {row['scene_id']}: {row['error']}"))
+        out.print(
+            Text.assemble("  ", (row["outcome"], "red"), f" {printable(row['scene_id'])}: {printable(row['error'])}")
+        )
 
 
 def _print_walk_summary(out: Console, summary: dict[str, Any], title: str, agent: str) -> None:
@@ -315,7 +318,9 @@ def _print_walk_summary(out: Console, summary: dict[str, Any], title: str, agent
     outcomes = ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items() if v)
     out.print(Text(f"outcomes: {outcomes} (a failed walk stands still in open loop, arrives nowhere in closed loop)"))
     for row in summary["failed"]:
-        out.print(Text.assemble("  ", (row["outcome"], "red"), f" {row['scene_id']}: {row['error']}"))
+        out.print(
+            Text.assemble("  ", (row["outcome"], "red"), f" {printable(row['scene_id'])}: {printable(row['error'])}")
+        )
 
 
 def verify(
@@ -326,17 +331,23 @@ def verify(
     """Check a run: row digests, the headline recomputed from the rows, and (--rescore) the MCAPs."""
     from metis_eval.runs.verify import verify_run
 
-    if not (run_dir / "results.sqlite").exists():
+    store = run_dir / "results.sqlite"
+    if not (store.is_symlink() or store.exists()):  # a link is the store's own refusal, below
         fail(f"{run_dir}: no results.sqlite (not a run directory)")
-    report = verify_run(run_dir, rescore=rescore)
+    try:
+        report = verify_run(run_dir, rescore=rescore)
+    except (ValueError, OSError) as err:
+        fail(message_of(err))
     if format == "json":
         print_json(report)
     else:
         out = _stdout()
         for run in report["runs"]:
             state = ("ok", "green") if run["ok"] else ("FAILED", "red")
-            facts = f" {run['config_hash'][:12]} {run['agent']} {run['suite']} {run['mode']}: {run['checked']}"
+            facts = printable(
+                f" {run['config_hash'][:12]} {run['agent']} {run['suite']} {run['mode']}: {run['checked']}"
+            )
             out.print(Text.assemble(state, facts))
             for problem in run["problems"]:
-                out.print(Text(f"  {problem}", style="red"))
+                out.print(Text(f"  {printable(problem)}", style="red"))
     raise typer.Exit(0 if report["ok"] else 1)

@@ -9,14 +9,14 @@ from typing import Any
 from metis_eval.leaderboard.config import Entry, Leaderboard
 from metis_eval.leaderboard.report import write_reports
 from metis_eval.runs.config import ScoreConfig
-from metis_eval.runs.execute import make_pinned, run, task_mismatch
+from metis_eval.runs.execute import AgentBuildError, run, task_mismatch
 from metis_eval.runs.summary import bootstrap_ci
 
 CellProgress = Callable[[str, int, int], None]
 
 
 class EntryError(RuntimeError):
-    """An entry's agent could not be built (before any of its scenes ran).
+    """An entry's agent could not be built (in its first worker, before any of its scenes ran).
 
     Attributes:
         entry: The entry.
@@ -29,16 +29,16 @@ class EntryError(RuntimeError):
         self.entry, self.config, self.cause = entry, config, cause
 
 
-def build_agent(board: Leaderboard, entry: Entry, config: ScoreConfig):
-    """A cell's agent, built before its run so a bad entry is named as such.
+def run_cell(board: Leaderboard, entry: Entry, config: ScoreConfig, **kwargs):
+    """A cell's run (its agent built in its workers); a bad entry is named as such.
 
     Raises:
-        EntryError: Whatever building raised (a refused option, a bad checkpoint), with the entry.
+        EntryError: Whatever building the agent raised (a refused option, a bad checkpoint), with the entry.
     """
     try:
-        return make_pinned(config, board.execution.threads)
-    except (TypeError, ValueError, KeyError, OSError, RuntimeError) as err:
-        raise EntryError(entry, config, err) from err
+        return run(config, board.execution, entry_dir(board, entry.name), **kwargs)
+    except AgentBuildError as err:
+        raise EntryError(entry, config, err.cause) from err
 
 
 def entry_dir(board: Leaderboard, entry_name: str) -> Path:
@@ -56,7 +56,7 @@ def check_tasks(board: Leaderboard) -> None:
 
     for entry, _, _, config in board.cells():
         try:
-            task = describe_agent(config.agent).task
+            task = describe_agent(config.agent, imports=False).task
         except (KeyError, ValueError, OSError, ImportError):  # an unknown agent fails when its cell builds it
             continue
         if task != config.task:
@@ -94,9 +94,7 @@ def run_leaderboard(
     for entry, suite, mode, config in board.cells():
         label = f"{entry.name} / {suite} / {mode}"
         report = (lambda done, total, label=label: progress(label, done, total)) if progress else None
-        agent = build_agent(board, entry, config)
-        run_dir = entry_dir(board, entry.name)
-        result = run(config, board.execution, run_dir, progress=report, agent=agent, retry_failed=retry_failed)
+        result = run_cell(board, entry, config, progress=report, retry_failed=retry_failed)
         cells.append(
             {
                 "entry": entry.name,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-import time
 
 import numpy as np
 
@@ -29,35 +28,36 @@ AGENT_FAILURES = (Exception, SystemExit)
 included, which would otherwise end the worker and read as the harness's failure."""
 
 
-# The deadline of the agent call in progress, in ``time.monotonic()`` seconds (0: none), in memory
-# a supervisor in another process reads: it ends this process when the agent overstays, which an
-# agent can neither catch nor block (a busy C loop, a swallowed StepTimeout). None: no supervisor.
-_supervisor_slot = None
+# Where a run's worker reports each agent call's start and end to its supervisor, which keeps the
+# call's deadline in its own memory by its own clock: nothing in this process can move it (it
+# ends a worker that overstays, which an agent can neither catch nor block: a busy C loop, a
+# swallowed StepTimeout). None: no supervisor (a run in this process).
+_report = None
 
 
-def supervise(slot) -> None:
-    """Publish every agent call's deadline to ``slot`` (a shared ``multiprocessing`` double)."""
-    global _supervisor_slot
-    _supervisor_slot = slot
+def supervise(report) -> None:
+    """Report every agent call to a supervisor: ``report(("call", seconds))``, then ``report(("idle", None))``."""
+    global _report
+    _report = report
 
 
 @contextlib.contextmanager
 def deadline(seconds: float | None, what: str = "plan"):
-    """Bound an agent call (``act``, ``act_batch``, ``reset``) to ``seconds``.
+    """Bound an agent call (``act``, ``act_batch``, ``reset``, building the agent) to ``seconds``.
 
     In the main thread a SIGALRM raises :class:`StepTimeout` at the deadline, so a cooperative
     agent times out without losing its process. Under a supervisor (a run's worker processes)
-    the deadline is also published for it to enforce from outside.
+    the call's start and end are also reported, for it to enforce the deadline from outside.
     """
-    slot = _supervisor_slot
-    if seconds and slot is not None:
-        slot.value = time.monotonic() + seconds
+    report = _report if seconds else None
+    if report is not None:
+        report(("call", float(seconds)))
     try:
         with _alarm(seconds, what):
             yield
     finally:
-        if slot is not None:
-            slot.value = 0.0
+        if report is not None:
+            report(("idle", None))
 
 
 @contextlib.contextmanager

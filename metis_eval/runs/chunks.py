@@ -45,7 +45,7 @@ class RunIdentity:
 
 
 def make(config: ScoreConfig):
-    """The run's agent (built in the driver first, so a bad checkpoint fails before any scene)."""
+    """The run's agent (in a worker process; the driver builds none: :class:`AgentFacts`)."""
     from agents import make_agent
 
     return make_agent(config.agent, **config.options)
@@ -284,10 +284,80 @@ def make_pinned(config: ScoreConfig, threads: int):
     return agent
 
 
-def start_worker(identity: RunIdentity, threads: int) -> tuple[Any, Suite]:
+def start_worker(config: ScoreConfig, threads: int) -> tuple[Any, Suite]:
     """What every worker (process or Ray actor) does once: its agent and its suite."""
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    return make_pinned(identity.config, threads), load_suite(identity.config.suite, identity.config.root)
+    return make_pinned(config, threads), load_suite(config.suite, config.root)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentFacts:
+    """What the driver needs to know of the agent, which it never builds itself (a worker tells it).
+
+    Attributes:
+        name: The agent's own name (e.g. ``metis[oracle best-of-6]``).
+        oracle: Whether it reads privileged ground truth to choose its plan.
+        task: ``drive`` or ``walk``.
+        checkpoint_sha256: Its weights' sha256 ('' for agents without weights).
+    """
+
+    name: str
+    oracle: bool = False
+    task: str = "drive"
+    checkpoint_sha256: str = ""
+
+    @classmethod
+    def of(cls, agent) -> AgentFacts:
+        """The facts of a built agent."""
+        sha = str(getattr(agent, "checkpoint_sha256", "") or "")
+        return cls(str(agent.name), bool(getattr(agent, "oracle", False)), str(getattr(agent, "task", "drive")), sha)
+
+
+class AgentBuildError(RuntimeError):
+    """Building the agent raised (in a worker, before any scene ran).
+
+    Attributes:
+        cause: What building raised, rebuilt in the driver as the same built-in exception type
+            (``TypeError`` for a keyword the agent does not take, ``ValueError`` for a bad
+            checkpoint, ...), with the same message.
+    """
+
+    def __init__(self, cause: BaseException) -> None:
+        super().__init__(str(cause))
+        self.cause = cause
+
+
+REBUILT = (SyntaxError, ModuleNotFoundError, ImportError, TypeError, KeyError, ValueError, OSError, RuntimeError)
+"""Exception types a build failure is rebuilt as in the driver (the first in the failure's MRO)."""
+
+
+def failure_info(err: BaseException) -> dict[str, Any]:
+    """A build failure as plain data a pipe can carry (no pickled exception objects)."""
+    args = err.args if _plain(err.args) else (str(err),)
+    info = {"types": [c.__name__ for c in type(err).__mro__], "args": args, "message": f"{type(err).__name__}: {err}"}
+    key = getattr(err, "key", None)  # an AgentOptionError's option, which the CLI's message names
+    return info | ({"key": key} if isinstance(key, str) else {})
+
+
+def rebuilt(info: dict[str, Any]) -> BaseException:
+    """The driver's copy of a worker's build failure (see :data:`REBUILT`)."""
+    if "AgentOptionError" in info["types"] and "key" in info:
+        from agents.registry import AgentOptionError
+
+        return AgentOptionError(info["key"], str(info["args"][0]) if info["args"] else info["message"])
+    for kind in REBUILT:
+        if kind.__name__ in info["types"]:
+            try:
+                return kind(*info["args"])
+            except TypeError:  # arguments this type does not take: keep the message
+                return kind(info["message"])
+    return RuntimeError(info["message"])
+
+
+def _plain(value: Any) -> bool:
+    if isinstance(value, tuple | list):
+        return all(_plain(v) for v in value)
+    return value is None or isinstance(value, str | int | float | bool)
 
 
 def retry(identity, suite, task: Task, why: str, pending: collections.deque, sink: Sink) -> None:

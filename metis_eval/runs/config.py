@@ -11,6 +11,8 @@ from typing import Any
 
 from metis_eval import __version__
 from metis_eval.env.config import MODES, TRAFFIC
+from metis_eval.rollout.results import MAX_STEP_TIMEOUT_S as MAX_STEP_TIMEOUT_S  # re-exported
+from metis_eval.rollout.results import check_step_timeout
 from metrics.scoring import PROTOCOLS
 from scenarios.kinematics import VELOCITY_FITS
 from scenarios.suites import suite_defaults, suite_task
@@ -55,7 +57,8 @@ class ScoreConfig:
         step_scores: Score every closed-loop plan one-shot too (recordings show it; no scored
             number depends on it, so it is not part of the config hash).
         camera_every: Camera frame every N plans in recordings.
-        step_timeout: Seconds an agent may take for one planning call before its scenes time out.
+        step_timeout: Seconds an agent may take for one planning call before its scenes time out
+            (finite, above 0 and at most :data:`MAX_STEP_TIMEOUT_S`).
     """
 
     agent: str
@@ -96,9 +99,7 @@ class ScoreConfig:
             raise ValueError(f"lqr: expected one of {VELOCITY_FITS}, found {self.lqr!r}")
         if self.num_scenes is not None and self.num_scenes < 1:
             raise ValueError(f"num_scenes: expected at least 1, found {self.num_scenes}")
-        if not (math.isfinite(self.step_timeout) and self.step_timeout > 0):
-            # A worker that never times out could never be ended from outside either.
-            raise ValueError(f"step_timeout: expected finite seconds > 0, found {self.step_timeout}")
+        check_step_timeout(self.step_timeout)
 
     @property
     def task(self) -> str:
@@ -119,8 +120,7 @@ class ScoreConfig:
         object.__setattr__(self, "protocol", "one-stage")
         if self.num_scenes is not None and self.num_scenes < 1:
             raise ValueError(f"num_scenes: expected at least 1, found {self.num_scenes}")
-        if not (math.isfinite(self.step_timeout) and self.step_timeout > 0):
-            raise ValueError(f"step_timeout: expected finite seconds > 0, found {self.step_timeout}")
+        check_step_timeout(self.step_timeout)
 
     @property
     def label(self) -> str:
@@ -245,6 +245,6 @@ def checkpoint_digest(agent) -> str:
 
 def default_run_dir(config: ScoreConfig) -> Path:
     """``runs/<agent>-<suite>-<mode>`` with a file-safe agent name."""
-    from metis_eval.recording.recorder import safe_name
+    from metis_eval.runs.guard import run_dir_name
 
-    return Path("runs") / safe_name(f"{Path(config.agent).stem}-{config.suite}-{config.mode}")
+    return run_dir_name(config.agent, config.suite, config.mode)

@@ -21,20 +21,33 @@ from pathlib import Path
 from typing import Any
 
 from metis_eval.runs.chunks import (
+    AgentBuildError,
+    AgentFacts,
     RunIdentity,
     Sink,
     Task,
+    lost_rows,
     make_pinned,
     run_chunk,
     start_worker,
 )
-from metis_eval.runs.config import Execution, ScoreConfig, checkpoint_digest, scenes_digest
+from metis_eval.runs.config import Execution, ScoreConfig, scenes_digest
 from metis_eval.runs.guard import RunLock
 from metis_eval.runs.store import ResultStore, SceneRow, file_sha256, scenes_to_rerun
 from metis_eval.runs.summary import summarize
 from scenarios.suites import Suite, load_suite
 
-__all__ = ["RunIdentity", "RunResult", "Task", "make_pinned", "run", "run_chunk", "start_worker", "summary_path"]
+__all__ = [
+    "AgentBuildError",
+    "RunIdentity",
+    "RunResult",
+    "Task",
+    "make_pinned",
+    "run",
+    "run_chunk",
+    "start_worker",
+    "summary_path",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,33 +125,97 @@ def run(
     run_dir = Path(run_dir)
     suite = load_suite(config.suite, config.root)
     scene_ids = suite.scene_ids[: config.num_scenes]
-    with RunLock(run_dir):
-        with contextlib.redirect_stdout(sys.stderr):  # what an agent prints is never the run's output
-            agent = agent if agent is not None else make_pinned(config, execution.threads)
-        check_task(agent, config)
-        sha = checkpoint_digest(agent)
+    with RunLock(run_dir), _Workers(config, execution, run_dir, agent) as workers:
+        facts = workers.facts()
+        if facts is not None:
+            check_task(facts, config)
+        sha = facts.checkpoint_sha256 if facts is not None else ""
         scenes = scenes_digest([(s, str(suite.row(s)["content_hash"])) for s in scene_ids])
         identity = RunIdentity(config, config.config_hash(sha, scenes), sha)
         with ResultStore(run_dir) as store:
             store.register(identity.config_hash, {**config.to_dict(), "checkpoint_sha256": sha})
             todo, rerun, kept = _resume_plan(store, identity, suite, scene_ids, retry_failed)
-            _execute(agent, identity, suite, todo, rerun, kept, run_dir, execution, store, progress)
+            plan = _Plan(identity, suite, todo, rerun, kept, run_dir, execution)
+            _execute(workers, plan, store, progress)
             rows = [r for r in store.rows(identity.config_hash) if r.scene_id in set(scene_ids)]
         summary = summarize_run(config, rows, expected=len(scene_ids))
         write_summary(run_dir, identity, summary)
-    oracle = bool(getattr(agent, "oracle", False))
-    return RunResult(run_dir, identity.config_hash, summary, rows, kept, str(agent.name), oracle, len(rerun))
+    facts = facts or AgentFacts(config.agent)
+    return RunResult(run_dir, identity.config_hash, summary, rows, kept, facts.name, facts.oracle, len(rerun))
 
 
-def check_task(agent, config: ScoreConfig) -> None:
+class _Workers:
+    """Where the run's agent lives: worker processes, or (asked for) this process.
+
+    With isolation (the default) the agent is built only in worker processes, and the first
+    one's report gives its facts, so no agent code runs in the driver: what its module or
+    constructor prints cannot reach the run's output, and a constructor that hangs is ended at
+    the step timeout. The Ray backend's workers are its actors'; its facts come from one local
+    worker, ended once it has reported. Without isolation the agent is built here (or passed in).
+    A prebuilt agent gives the facts; isolated workers still build their own.
+    """
+
+    def __init__(self, config: ScoreConfig, execution: Execution, run_dir: Path, agent=None) -> None:
+        self.config, self.execution, self.run_dir, self.agent = config, execution, run_dir, agent
+        self.pool = None
+        self.timed_out = False  # building the agent overstayed the step timeout
+
+    def __enter__(self) -> _Workers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.close()
+
+    def facts(self) -> AgentFacts | None:
+        """The agent's facts; None if building it overstayed the step timeout.
+
+        Raises:
+            AgentBuildError: What building the agent raised.
+        """
+        if not self.execution.isolate and self.execution.backend != "ray":
+            if self.agent is None:
+                with contextlib.redirect_stdout(sys.stderr):  # asked for: the agent runs in this process
+                    try:
+                        self.agent = make_pinned(self.config, self.execution.threads)
+                    except Exception as err:  # the agent's failure, as a worker's would be reported
+                        raise AgentBuildError(err) from err
+            return AgentFacts.of(self.agent)
+        if self.execution.backend == "ray" and self.agent is not None:
+            return AgentFacts.of(self.agent)
+        from metis_eval.runs.pool import Pool, placement
+
+        gpus = placement(self.config, self.execution.workers)
+        self.pool = Pool(self.config, self.execution.threads, self.run_dir, 1, gpus)
+        facts = AgentFacts.of(self.agent) if self.agent is not None else self.pool.await_facts()
+        self.timed_out = facts is None
+        if self.execution.backend == "ray" or self.timed_out:  # Ray's actors build their own
+            self.pool.close()
+            self.pool = None
+        return facts
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """The scenes a run drives now, and what it already has."""
+
+    identity: RunIdentity
+    suite: Suite
+    todo: list[str]
+    rerun: set[str]
+    kept: int
+    run_dir: Path
+    execution: Execution
+
+
+def check_task(facts: AgentFacts, config: ScoreConfig) -> None:
     """Refuse a walker on a driving suite and a driver on a walking suite, before any scene runs.
 
     Raises:
         ValueError: One line naming the agent's task and the suite's.
     """
-    task = getattr(agent, "task", "drive")
-    if task != config.task:
-        raise ValueError(task_mismatch(str(agent.name), task, config))
+    if facts.task != config.task:
+        raise ValueError(task_mismatch(facts.name, facts.task, config))
 
 
 def task_mismatch(agent: str, task: str, config: ScoreConfig) -> str:
@@ -187,14 +264,15 @@ def _resume_plan(store: ResultStore, identity: RunIdentity, suite: Suite, scene_
     return [s for s in scene_ids if s not in done], rerun, len(done)
 
 
-def _execute(agent, identity, suite, todo, rerun, kept, run_dir, execution: Execution, store, progress) -> None:
-    """Run the scenes of ``todo`` on the chosen backend, committing each row as it arrives."""
+def _execute(workers: _Workers, plan: _Plan, store, progress) -> None:
+    """Run the plan's scenes on the chosen backend, committing each row as it arrives."""
+    execution, identity, todo = plan.execution, plan.identity, plan.todo
     tasks = [Task(tuple(todo[i : i + execution.batch_size])) for i in range(0, len(todo), execution.batch_size)]
-    total, finished = kept + len(todo), [kept]
+    total, finished = plan.kept + len(todo), [plan.kept]
 
     def sink(rows: list[SceneRow]) -> None:
         for row in rows:
-            if row.scene_id in rerun:
+            if row.scene_id in plan.rerun:
                 store.replace(row)
                 finished[0] += 1
             else:
@@ -204,15 +282,20 @@ def _execute(agent, identity, suite, todo, rerun, kept, run_dir, execution: Exec
 
     if progress is not None:
         progress(finished[0], total)
-    if execution.backend == "ray":
-        _ray(identity, suite, tasks, run_dir, execution, sink)
-    elif execution.isolate and tasks:
+    if not tasks:
+        return
+    if workers.timed_out:
+        why = f"the agent was not built within {identity.config.step_timeout:g} s (step timeout); its worker was ended"
+        sink([row for task in tasks for row in lost_rows(identity, plan.suite, task, why, outcome="timeout")])
+    elif execution.backend == "ray":
+        _ray(identity, plan.suite, tasks, plan.run_dir, execution, sink)
+    elif workers.pool is not None:  # isolated workers
         from metis_eval.runs.pool import local_pool
 
-        local_pool(identity, suite, tasks, run_dir, execution, sink)
+        local_pool(workers.pool, identity, plan.suite, tasks, execution, sink)
     else:
         with contextlib.redirect_stdout(sys.stderr):
-            _in_process(agent, identity, suite, tasks, run_dir, sink)
+            _in_process(workers.agent, identity, plan.suite, tasks, plan.run_dir, sink)
 
 
 def summary_path(run_dir: Path, config_hash: str) -> Path:

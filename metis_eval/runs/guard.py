@@ -1,7 +1,9 @@
 """One process per run directory: an exclusive ``flock`` on ``<run_dir>/.lock``.
 
 The kernel drops the lock when its holder dies, so a ``kill -9`` never leaves a stale lock, and
-the file names the holder's process id for the error a second process gets.
+the file names the holder's process id for the error a second process gets. The lock is
+re-entrant within a process (the CLI takes it before its heavy imports, then the run takes it
+again), and this module imports nothing heavy, so a second process is refused at once.
 """
 
 from __future__ import annotations
@@ -10,7 +12,10 @@ import fcntl
 import os
 from pathlib import Path
 
+from metis_eval.names import safe_name
+
 LOCK_NAME = ".lock"
+_HELD: dict[Path, list[int]] = {}  # resolved run directory -> [file descriptor, depth]
 
 
 class RunLockedError(RuntimeError):
@@ -29,10 +34,17 @@ class RunLock:
 
     def __init__(self, run_dir: str | os.PathLike) -> None:
         self.run_dir = Path(run_dir)
-        self._fd: int | None = None
+        self._key: Path | None = None
+        self._created = False  # this lock made the directory
 
     def __enter__(self) -> RunLock:
+        self._created = not self.run_dir.exists()
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        key = self.run_dir.resolve()
+        if key in _HELD:  # this process holds it already (flock would refuse a second descriptor)
+            _HELD[key][1] += 1
+            self._key = key
+            return self
         fd = os.open(self.run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -45,11 +57,25 @@ class RunLock:
             ) from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
+        _HELD[key] = [fd, 1]
+        self._key = key
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
+        key, self._key = self._key, None
+        if key is None:
+            return
+        held = _HELD[key]
+        held[1] -= 1
+        if held[1] == 0:
+            del _HELD[key]
+            if self._created and [p.name for p in self.run_dir.iterdir()] == [LOCK_NAME]:
+                (self.run_dir / LOCK_NAME).unlink()  # refused before anything was written: leave no trace
+                self.run_dir.rmdir()
+            fcntl.flock(held[0], fcntl.LOCK_UN)
+            os.close(held[0])
+
+
+def run_dir_name(agent: str, suite: str, mode: str) -> Path:
+    """``runs/<agent>-<suite>-<mode>`` with a file-safe agent name (the default run directory)."""
+    return Path("runs") / safe_name(f"{Path(agent).stem}-{suite}-{mode}")

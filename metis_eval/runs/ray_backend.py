@@ -74,13 +74,14 @@ class _Host:
         from metis_eval.runs.pool import Pool
 
         _project_first_on_path()  # the worker process inherits sys.path
-        self.pool = Pool(identity, threads, Path(run_dir), 1)
+        self.identity = identity
+        self.pool = Pool(identity.config, threads, Path(run_dir), 1)
 
     def run(self, task) -> Iterator[tuple]:
         """``("row", row dict)`` per finished scene, then ``("done", None)`` or ``("lost", Loss)``."""
         from metis_eval.runs.pool import host_task
 
-        yield from host_task(self.pool, task)
+        yield from host_task(self.pool, self.identity, task)
 
 
 def _project_first_on_path() -> None:

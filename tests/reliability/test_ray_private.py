@@ -24,7 +24,9 @@ from pathlib import Path
 
 import pytest
 
-if __name__ != "__main__":  # the child runs this file as a script, where `tests` is no package; it needs no helper
+# The child runs this file as a script, where `tests` is no package, and so does a worker process
+# the child's run starts (multiprocessing imports the script again, as __mp_main__): neither needs it.
+if __name__ not in ("__main__", "__mp_main__"):
     from tests.reliability import netns
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
