@@ -199,7 +199,8 @@ def _build(conn, config: ScoreConfig, threads: int):
         with deadline(config.step_timeout, "build the agent"):
             agent, suite = start_worker(config, threads)
     except (Exception, SystemExit, StepTimeout) as err:  # the agent's failure, reported for the driver to name
-        conn.send(("build_failed", failure_info(err)))
+        # A build past the step timeout that the alarm ended is a timeout, as one the supervisor ends is.
+        conn.send(("build_failed", failure_info(err) | {"timed_out": isinstance(err, StepTimeout)}))
         return None
     conn.send(("ready", dataclasses.asdict(AgentFacts.of(agent))))
     return agent, suite
@@ -592,8 +593,9 @@ def _message(pool: Pool, index: int) -> tuple[str, Any] | Loss | None:
         event = worker.note(message)
     except (ValueError, TypeError, KeyError) as err:  # what the agent wrote on the harness's pipe
         return _lose(pool, index, timed_out=False, why=str(err))
-    if event is not None and event[0] == "build_failed" and worker.task is not None:
-        return _lose(pool, index, timed_out=False)  # a build that failed after the first worker's succeeded
+    if event is not None and event[0] == "build_failed" and (worker.task is not None or event[1].get("timed_out")):
+        # a build that failed after the first worker's succeeded, or one the alarm ended (a timeout)
+        return _lose(pool, index, timed_out=bool(event[1].get("timed_out")))
     return event
 
 

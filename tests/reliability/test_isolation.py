@@ -95,6 +95,16 @@ def test_a_constructor_that_hangs_is_a_timeout_with_the_run_folder_and_lock_in_p
     assert time.monotonic() - start < 120  # never the agent's hour
 
 
+def test_a_constructor_the_alarm_ends_is_a_timeout_too(tmp_path):
+    start = time.monotonic()
+    args = ["score", "--agent", f"{HOSTILE}:SleepsInInit", "--out", str(tmp_path), *QUICK, "--step-timeout", "2"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["outcomes"]["timeout"] == 2 and "was not built within 2 s" in data["failed"][0]["error"], data
+    assert time.monotonic() - start < 90
+
+
 @pytest.mark.parametrize("how", ["detached", "double-fork", "then-exit"])
 def test_what_an_agent_starts_ends_with_its_worker(tmp_path, how):
     evidence = tmp_path / "evidence.txt"
