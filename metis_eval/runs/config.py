@@ -237,12 +237,6 @@ def scenes_digest(scenes: list[tuple[str, str]]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def checkpoint_digest(agent) -> str:
-    """The agent's weights sha256 ('' for agents without weights)."""
-    digest = getattr(agent, "checkpoint_sha256", "") or ""
-    return str(digest)
-
-
 def default_run_dir(config: ScoreConfig) -> Path:
     """``runs/<agent>-<suite>-<mode>`` with a file-safe agent name."""
     from metis_eval.runs.guard import run_dir_name
