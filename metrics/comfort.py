@@ -10,7 +10,6 @@ import dataclasses
 import functools
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from metrics.registry import METRICS, MetricInput, MetricResult, none_found
 from scenarios.types import EGO, SIM_DT
@@ -32,8 +31,12 @@ def _sg_operator(n: int, window: int, order: int, deriv: int) -> np.ndarray:
     """Scipy's ``savgol_filter`` (interp mode) on length-n signals, as an (n, n) matrix.
 
     The filter is linear, so filtering the identity gives its matrix; applying it is one
-    matrix product instead of a convolution plus edge polynomial fits per call.
+    matrix product instead of a convolution plus edge polynomial fits per call. scipy.signal is
+    imported here, on first use: it costs 1-3 s to import, which a process that never scores
+    comfort (a run's driver, a report, a replay) should not pay; workers preload it.
     """
+    from scipy.signal import savgol_filter
+
     return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv, delta=SIM_DT, axis=0)
 
 

@@ -8,6 +8,9 @@
   roadblocks and lane changes of their log and obey lights; not NAVSIM's.
 
 Reactive policies see the simulated ego; their frame 0 is the log, unfiltered, as in NAVSIM.
+They are imported on first use: they import highway-env (with matplotlib and pandas, 1-3 s),
+which a process that never runs reactive traffic (a run's driver, a report, a replay) should
+not pay; a run's workers preload it (:data:`metis_eval.runs.pool.PRELOAD`).
 """
 
 from __future__ import annotations
@@ -18,8 +21,6 @@ import numpy as np
 
 from metrics.world import FRAMES_V1
 from scenarios.logs import Tracks
-from scenarios.navsim_idm import navsim_idm_rollout
-from scenarios.reactive import reactive_rollouts
 from scenarios.scenario import Scenario
 
 TRAFFIC_MODES = ("log", "reactive", "navsim-idm")
@@ -35,11 +36,15 @@ reactive traffic reacts to each rollout's own ego.
 
 def reactive_policy(scenarios: Sequence[Scenario], starts: Sequence[int], ego_states: np.ndarray) -> list[Tracks]:
     """This project's reactive drivers reacting to each ego (W, 41, 11), 50 frames each, in one fleet."""
+    from scenarios.reactive import reactive_rollouts  # on use: see the module's docstring
+
     return reactive_rollouts(scenarios, starts, ego_states, extra_frames=FRAMES_V1 - ego_states.shape[1])
 
 
 def navsim_idm_policy(scenarios: Sequence[Scenario], starts: Sequence[int], ego_states: np.ndarray) -> list[Tracks]:
     """NAVSIM's reactive IDM reacting to each ego (W, 41, 11), 50 frames each."""
+    from scenarios.navsim_idm import navsim_idm_rollout  # on use: see the module's docstring
+
     extra = FRAMES_V1 - ego_states.shape[1]
     return [
         navsim_idm_rollout(sc, start, ego, extra_frames=extra)

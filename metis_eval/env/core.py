@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,10 +49,12 @@ from scenarios.commands import command_at
 from scenarios.geometry import to_local
 from scenarios.kinematics import interpolate_plan, lqr_parameters, simulate_reference, tracking_start_state
 from scenarios.logs import Tracks
-from scenarios.navsim_idm import NavsimIdmTraffic
-from scenarios.reactive import ReactiveTraffic, tick_all
 from scenarios.scenario import Scenario, instruction_for
 from scenarios.types import SIM_DT, STAGE_STEPS, AgentType, LightState, SceneKind
+
+if TYPE_CHECKING:  # imported on use: reactive traffic imports highway-env (1-3 s), see _start_traffic
+    from scenarios.navsim_idm import NavsimIdmTraffic
+    from scenarios.reactive import ReactiveTraffic
 
 HISTORY_OFFSETS = (-15, -10, -5, 0)  # steps: NAVSIM's four history frames at 2 Hz, the last one now
 
@@ -189,10 +191,19 @@ def reset(
 
 
 def _start_traffic(mode: str, scenario: Scenario, start: int, ego: np.ndarray, agents: Tracks):
-    """The traffic simulation of a mode from ``start`` (None: the log replays)."""
+    """The traffic simulation of a mode from ``start`` (None: the log replays).
+
+    The simulations are imported here, on first use: they import highway-env (with matplotlib
+    and pandas, 1-3 s), which a process that never steps reactive traffic (a run's driver, a
+    report, a replay) should not pay; a run's workers preload it.
+    """
     if mode == "reactive":
+        from scenarios.reactive import ReactiveTraffic
+
         return ReactiveTraffic(scenario, start, agents)
     if mode == "navsim-idm":
+        from scenarios.navsim_idm import NavsimIdmTraffic
+
         return NavsimIdmTraffic(scenario, start, ego, agents)
     return None
 
@@ -209,8 +220,8 @@ def _advance_agents(states: Sequence[SimState], egos: Sequence[np.ndarray]) -> l
                 f"{state.traffic.step_index}: a state can be stepped once"
             )
     out: list[Tracks | None] = [None] * len(states)
-    fleet = [i for i, state in enumerate(states) if isinstance(state.traffic, ReactiveTraffic)]
-    for i, snapshot in zip(fleet, tick_all([states[i].traffic for i in fleet], [egos[i] for i in fleet]), strict=True):
+    fleet = [i for i, state in enumerate(states) if _is_fleet(state.traffic)]
+    for i, snapshot in zip(fleet, _tick_all([states[i].traffic for i in fleet], [egos[i] for i in fleet]), strict=True):
         out[i] = snapshot
     for i, (state, ego) in enumerate(zip(states, egos, strict=True)):
         if state.traffic is None:
@@ -218,6 +229,24 @@ def _advance_agents(states: Sequence[SimState], egos: Sequence[np.ndarray]) -> l
         elif i not in fleet:
             out[i] = state.traffic.tick(ego)
     return out  # type: ignore[return-value]
+
+
+def _is_fleet(traffic: object) -> bool:
+    """Whether ``traffic`` is this project's reactive drivers (which tick together, in one fleet)."""
+    if traffic is None:
+        return False
+    from scenarios.reactive import ReactiveTraffic  # imported already: someone made ``traffic``
+
+    return isinstance(traffic, ReactiveTraffic)
+
+
+def _tick_all(fleet: list, egos: list[np.ndarray]) -> list[Tracks]:
+    """:func:`scenarios.reactive.tick_all`, imported on use (see :func:`_start_traffic`)."""
+    if not fleet:
+        return []
+    from scenarios.reactive import tick_all
+
+    return tick_all(fleet, egos)
 
 
 def step(state: SimState, plan: object, info: dict | None = None) -> tuple[SimState, StepInfo]:

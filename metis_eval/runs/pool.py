@@ -93,7 +93,16 @@ AGENT_LOG = "agents.log"
 TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why it died
 GPU_DEVICES = ("auto", "cuda")  # agent ``device`` values that place workers on GPUs
 NVIDIA_SMI_TIMEOUT_S = 10.0
-PRELOAD = ("metis_eval.runs.pool", "metrics.scoring", "metrics.pdm.planner", "scenarios.hwenv")
+# What a worker needs that the driver does not import (scipy.signal for comfort, highway-env
+# for reactive traffic: both imported on first use elsewhere), imported once by the fork server.
+PRELOAD = (
+    "metis_eval.runs.pool",
+    "metrics.scoring",
+    "metrics.pdm.planner",
+    "scenarios.reactive",
+    "scenarios.navsim_idm",
+    "scipy.signal",
+)
 SERVER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
