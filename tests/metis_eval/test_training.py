@@ -103,15 +103,23 @@ def test_learning_rate_schedule():
 
 
 FAST = dict(depth=2)
+SMALL = dict(image_height=32, image_width=32)  # a quarter of the video tokens: half the step time
 
 
-def test_training_overfits_a_small_set(samples, tmp_path):
-    history = []
+@pytest.fixture(scope="module")
+def small_samples(mini):
+    return build_training_data(mini, dataclasses.replace(SPEC, **SMALL), num_scenes=2)
+
+
+def test_training_overfits_a_small_set(small_samples, tmp_path):
+    samples, history = small_samples, []
     options = TrainOptions(steps=200, batch_size=len(samples), lr=2e-3, warmup_steps=10, codec_steps=20, save_every=0)
-    policy = train(samples, preset("tiny", **FAST), options, tmp_path / "run", on_progress=lambda *a: history.append(a))
+    config = preset("tiny", **FAST, **SMALL)
+    policy = train(samples, config, options, tmp_path / "run", on_progress=lambda *a: history.append(a))
     action = [m["action"] for phase, _, _, m in history if phase == "model"]
     assert len(action) == 200
-    # fresh noise and timesteps every step, so the loss cannot reach 0 this quickly; 4.3x measured
+    # fresh noise and timesteps every step, so the loss cannot reach 0 this quickly; 4.6x measured
+    # (at 64 px 3.6x, in twice the time)
     assert np.mean(action[-20:]) < np.mean(action[:20]) / 3, (np.mean(action[:20]), np.mean(action[-20:]))
     assert policy.metadata["steps"] == 200 and policy.metadata["wall_time_s"] > 0
     loaded = load_checkpoint(tmp_path / "run")
