@@ -282,13 +282,21 @@ def track_step_to_dict(tracks: Tracks, step: int) -> dict[str, Any]:
     }
 
 
+TRACK_COLUMNS = ("x", "y", "heading", "vx", "vy")
+
+
 def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]], num_steps: int) -> Tracks:
-    """Rebuild :class:`Tracks` from the agents message and the per-step messages."""
+    """Rebuild :class:`Tracks` from the agents message and the per-step messages.
+
+    Each step's columns are checked as they come and gathered; each field becomes one array at
+    the end (one conversion and one scatter per field rather than per step and field: a scene's
+    tracks were a fifth of reading it).
+    """
     ids = as_array(require(agents, "ids", "agents.ids"), np.int64, "agents.ids")
     index = {int(agent_id): i for i, agent_id in enumerate(ids)}
-    shape = (ids.shape[0], num_steps)
-    arrays = {name: np.zeros(shape, dtype=np.float64) for name in ("x", "y", "heading", "vx", "vy")}
-    valid = np.zeros(shape, dtype=bool)
+    rows: list[int] = []
+    columns: list[int] = []
+    gathered: dict[str, list[float]] = {name: [] for name in TRACK_COLUMNS}
     for message in steps:
         step = require(message, "step", "tracks.step")
         field = f"tracks[step {step}]"
@@ -296,15 +304,19 @@ def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]],
             raise ValidationError(f"{field}.step", f"an integer in [0, {num_steps})", describe(step))
         step_ids = require(message, "ids", f"{field}.ids")
         try:
-            rows = [index[agent_id] for agent_id in step_ids]
+            step_rows = [index[agent_id] for agent_id in step_ids]
         except KeyError as err:  # the first id not listed
             raise ValidationError(f"{field}.ids", "ids listed in /scenario/agents", repr(err.args[0])) from None
-        valid[rows, step] = True
-        for name, values in arrays.items():
-            column = as_array(require(message, name, f"{field}.{name}"), np.float64, f"{field}.{name}")
-            if column.shape != (len(rows),):
-                raise ValidationError(f"{field}.{name}", f"{len(rows)} values (one per id)", f"shape {column.shape}")
-            values[rows, step] = column
+        for name, values in gathered.items():
+            values.extend(_column(require(message, name, f"{field}.{name}"), len(step_rows), f"{field}.{name}"))
+        rows += step_rows
+        columns += [step] * len(step_rows)
+    shape = (ids.shape[0], num_steps)
+    valid = np.zeros(shape, dtype=bool)
+    valid[rows, columns] = True
+    arrays = {name: np.zeros(shape, dtype=np.float64) for name in TRACK_COLUMNS}
+    for name, values in gathered.items():
+        arrays[name][rows, columns] = np.array(values, dtype=np.float64)
     return Tracks(
         ids=ids,
         agent_type=as_array(require(agents, "agent_type", "agents.agent_type"), np.int8, "agents.agent_type"),
@@ -313,6 +325,20 @@ def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]],
         valid=valid,
         **arrays,
     )
+
+
+def _column(values: Any, count: int, field: str) -> list:
+    """A step's column of ``count`` numbers, as decoded, or raise naming ``field``.
+
+    A list of that many plain numbers (what JSON decodes to) is taken as it is; anything else is
+    converted and checked by :func:`as_array`, which names what is wrong.
+    """
+    if isinstance(values, list) and len(values) == count and set(map(type, values)) <= _PLAIN_NUMBERS:
+        return values
+    column = as_array(values, np.float64, field)
+    if column.shape != (count,):
+        raise ValidationError(field, f"{count} values (one per id)", f"shape {column.shape}")
+    return column.tolist()
 
 
 def ego_from_dicts(steps: list[Mapping[str, Any]], num_steps: int) -> tuple[EgoLog, np.ndarray]:
