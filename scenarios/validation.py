@@ -52,15 +52,14 @@ def check_array(
         ValidationError: On the first mismatch.
     """
     dtype = np.dtype(dtype)
-    expected = f"{dtype} array of shape {_shape_text(shape)}"
-    if not isinstance(value, np.ndarray):
-        raise ValidationError(field, expected, describe(value))
-    if value.dtype != dtype:
-        raise ValidationError(field, expected, describe(value))
-    if value.ndim != len(shape) or any(
-        want is not None and got != want for got, want in zip(value.shape, shape, strict=True)
+    if (
+        not isinstance(value, np.ndarray)
+        or value.dtype != dtype
+        or value.ndim != len(shape)
+        or any(want is not None and got != want for got, want in zip(value.shape, shape, strict=True))
     ):
-        raise ValidationError(field, expected, describe(value))
+        # The message is built only here: reading a scene checks some 250 arrays.
+        raise ValidationError(field, f"{dtype} array of shape {_shape_text(shape)}", describe(value))
     if finite and dtype.kind == "f" and not np.all(np.isfinite(value)):
         bad = np.argwhere(~np.isfinite(value))[0]
         raise ValidationError(field, "finite values", f"{value[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
@@ -68,10 +67,10 @@ def check_array(
 
 def check_type(field: str, value: object, kind: type | tuple[type, ...]) -> None:
     """Check that ``value`` is an instance of ``kind`` (bools are not accepted as numbers)."""
-    names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-    if isinstance(value, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,)):
-        raise ValidationError(field, names, describe(value))
-    if not isinstance(value, kind):
+    if not isinstance(value, kind) or (
+        isinstance(value, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,))
+    ):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
         raise ValidationError(field, names, describe(value))
 
 
