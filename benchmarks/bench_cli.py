@@ -20,6 +20,10 @@ Per scene: constant velocity on the 24 mini scenes, the reference cache warm on 
   memory cache cleared before each pass (entries read from disk); closed loop ``run_scenes``,
   batch 8, the cache warm in memory (bench_core's figure) and read from disk (as a worker reads
   it). ``run_scenes`` in pseudo mode (observations and the agent's plans too) is shown beside it.
+  Those passes reuse one set of scene objects, whose per-scene caches (map layers, the road
+  graph) are then warm from the first pass on; a run meets each scene once, newly decoded. The
+  "fresh" passes (the ratio's reference) decode the scenes again before each pass, untimed, so
+  that work is counted as a run counts it and only decoding is left out.
 - ``--recordings``: the CLI runs once more as ``metis-eval score`` runs by default, writing an
   MCAP recording per scene and, at the end, its report page (work the core does not do).
 
@@ -29,7 +33,7 @@ each figure is its best round. The core's figures are wall time and CPU time (of
 on a loaded machine read the CPU times, which its load stretches less); the CLI's are wall time
 only: its workers fork from a fork server (:mod:`metis_eval.runs.pool`) whose CPU time never
 comes back to this process, so run it on an idle machine. The ratio is the CLI's wall time
-over bench_core's.
+over the fresh core's.
 """
 
 from __future__ import annotations
@@ -148,13 +152,17 @@ class Core:
         from metrics.scoring import two_stage_frames
         from scenarios.suites import load_suite
 
-        suite = load_suite("mini")
+        self.suite = load_suite("mini")
         self.cache, self.batch, self.run_scenes = cache, batch, run_scenes
-        self.scenes = [suite.load(scene_id) for scene_id in suite.scene_ids]
+        self.scenes = self.decoded()
         self.agent = make_agent("constant_velocity")
         self.plans = [{f.key: cv_plan(f) for f in two_stage_frames(s)} for s in self.scenes]
         self.closed = RolloutOptions(mode="closed-loop", traffic="log", batch_size=batch)
         self.pseudo = RolloutOptions(mode="pseudo", traffic="log", batch_size=batch)
+
+    def decoded(self) -> list:
+        """The scenes decoded afresh: new objects, none of whose per-scene caches (map layers, road graph) is warm."""
+        return [self.suite.load(scene_id) for scene_id in self.suite.scene_ids]
 
     def one_pass(self) -> dict[str, tuple[float, float]]:
         """Each figure once: name -> (wall, CPU) seconds for all the scenes."""
@@ -169,6 +177,16 @@ class Core:
             figures["closed loop, disk"] = timed(lambda: run(agent, scenes, self.closed), forget)
             figures["pseudo scorer, disk"] = timed(lambda: score_all(scenes, self.plans, self.batch), forget)
             figures["pseudo rollout, disk"] = timed(lambda: run(agent, scenes, self.pseudo), forget)
+            # As a run meets its scenes: decoded (before the clock), but each object new, so its
+            # map preprocessing is paid once per scene as in a run, not once per benchmark.
+            fresh: list = []
+
+            def decode() -> None:
+                forget()
+                fresh[:] = self.decoded()
+
+            figures["closed loop, fresh"] = timed(lambda: run(agent, fresh, self.closed), decode)
+            figures["pseudo scorer, fresh"] = timed(lambda: score_all(fresh, self.plans, self.batch), decode)
         return figures
 
 
@@ -221,17 +239,28 @@ def main() -> None:
     figures = measure(cache, args.scene_repeats, args.recordings)
     print(f"\n# per scene, constant velocity on mini, warm cache {cache}, batch 8, one worker")
     print("# core cells: wall ms / CPU ms; CLI cells: wall ms (its workers' CPU time is not seen here)")
-    print("| mode | core (bench_core) | core, other ways | CLI, no recordings | CLI / core (wall) |")
-    print("|---|---|---|---|---|")
-    rows = (
-        ("closed-loop", "closed loop, memory", "closed loop, cache read from disk", "closed loop, disk"),
-        ("pseudo", "pseudo scorer, disk", "run_scenes (plans too)", "pseudo rollout, disk"),
+    print("# core, fresh scenes: each pass on newly decoded scene objects (a run's case); the ratio is to it")
+    print(
+        "| mode | core, fresh scenes | core (bench_core) | core, other ways | CLI, no recordings | CLI / core (wall) |"
     )
-    for mode, reference, label, other in rows:
+    print("|---|---|---|---|---|---|")
+    rows = (
+        (
+            "closed-loop",
+            "closed loop, fresh",
+            "closed loop, memory",
+            "closed loop, cache read from disk",
+            "closed loop, disk",
+        ),
+        ("pseudo", "pseudo scorer, fresh", "pseudo scorer, disk", "run_scenes (plans too)", "pseudo rollout, disk"),
+    )
+    for mode, reference, warm, label, other in rows:
         core, cli = figures[("core", reference)], figures[("cli", mode, "False")]
-        other_figure = _ms(figures[("core", other)])
-        print(f"| {mode} | {_ms(core)} | {label}: {other_figure} | {_wall(cli)} | {_ratio(cli, core)} |")
-    for mode, reference, _, _ in rows:
+        warm_figure, other_figure = _ms(figures[("core", warm)]), _ms(figures[("core", other)])
+        print(
+            f"| {mode} | {_ms(core)} | {warm_figure} | {label}: {other_figure} | {_wall(cli)} | {_ratio(cli, core)} |"
+        )
+    for mode, reference, *_ in rows:
         if ("cli", mode, "True") in figures:
             core, cli = figures[("core", reference)], figures[("cli", mode, "True")]
             print(
