@@ -15,7 +15,7 @@ from typing import Any
 
 from agents.metis.config import MASKS
 from metis_eval.leaderboard.config import LeaderboardConfigError, expect_type, read_toml, reject_unknown
-from metis_eval.recording.recorder import safe_name
+from metis_eval.names import safe_name
 
 FACTORS = ("mask", "video_loss_weight", "action_dim", "image_size")
 """What a variant may change (each maps onto one ``metis-eval train`` flag)."""

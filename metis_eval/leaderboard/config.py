@@ -9,7 +9,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from metis_eval.recording.recorder import safe_name
+from metis_eval.names import safe_name
 from metis_eval.runs.config import Execution, ScoreConfig
 from scenarios.suites import suite_task
 

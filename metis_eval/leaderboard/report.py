@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from metis_eval.leaderboard import walk_report
-from metis_eval.recording.recorder import safe_name
+from metis_eval.names import safe_name
 from metis_eval.report import REPORT_NAME, scene_page_name, write_run_report
 from metis_eval.report import html as rh
 from metis_eval.report.charts import histograms

@@ -24,7 +24,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from metis_eval.recording.recorder import safe_name
+from metis_eval.names import safe_name
 from metis_eval.report import html as h
 from metis_eval.report.charts import histograms
 from metis_eval.report.scene_page import marker, score_row, subscore_keys

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from metis_eval.recording.recorder import recording_path, safe_name
+from metis_eval.names import safe_name
+from metis_eval.recording.recorder import recording_path
 from tests.reliability import netns
 
 PACKAGES = ("metis_eval", "agents", "scenarios", "metrics")
