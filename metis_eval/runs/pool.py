@@ -329,9 +329,24 @@ class _Worker:
     in_call: bool = False
     retired: bool = False
 
+    @property
+    def building(self) -> bool:
+        """Still building the agent: it has not reported the agent's facts yet."""
+        return self.facts is None
+
+    @property
+    def busy(self) -> bool:
+        """Building the agent or running a task: something of the run's is under way in it."""
+        return self.task is not None or self.building
+
+    @property
+    def waiting(self) -> bool:
+        """Built and without a task: nothing of the agent's runs on the harness's behalf."""
+        return not self.busy
+
     def start(self, identity: RunIdentity, task: Task) -> None:
         self.task, self.reported, self.calls, self.in_call = task, set(), 0, False
-        if self.facts is not None:  # still building: the build's deadline holds
+        if not self.building:  # while it builds, the build's deadline holds
             self.deadline = time.monotonic() + HARNESS_S
         with contextlib.suppress(BrokenPipeError, OSError):  # it died already: its sentinel says so next
             self.conn.send((identity, task))
@@ -351,7 +366,7 @@ class _Worker:
             self.in_call = True
         elif kind == "idle" and self.in_call:  # the harness's turn; a repeated "idle" buys nothing
             self.in_call = False
-            self.deadline = now + HARNESS_S if self.task is not None or self.facts is None else 0.0
+            self.deadline = now + HARNESS_S if self.busy else 0.0
         elif kind == "ready":
             self.facts = AgentFacts(**value)
             self.deadline = now + HARNESS_S if self.task is not None else 0.0
@@ -365,7 +380,7 @@ class _Worker:
 
     def overdue(self, now: float) -> bool:
         """Past its deadline, or reporting more agent calls than its task's scenes can make."""
-        if self.task is None and self.facts is not None:
+        if self.waiting:
             return False  # waiting for a task: nothing of the agent's is running on the harness's behalf
         too_many = self.task is not None and self.calls > MAX_CALLS_PER_SCENE * len(self.task.scene_ids)
         return too_many or (self.deadline > 0 and now > self.deadline)
@@ -459,7 +474,7 @@ class Pool:
             AgentBuildError: What building raised, or the worker's death while building.
         """
         worker = self.workers[0]
-        while worker.facts is None:
+        while worker.building:
             event = _serve(self, 0, wait(list(self.handles()), timeout=POLL_S))
             if isinstance(event, Loss):
                 if event.timed_out:
@@ -489,7 +504,7 @@ class Pool:
         """What to wait on: every open output, and each working or building worker's pipe and process."""
         out = {w.output.reader: k for k, w in enumerate(self.workers) if w.output.open}
         for k, w in enumerate(self.workers):
-            if not w.retired and (w.task is not None or w.facts is None):
+            if not w.retired and w.busy:
                 out |= {w.conn: k, w.process.sentinel: k}
         return out
 
@@ -527,7 +542,7 @@ def local_pool(pool: Pool, identity, suite, tasks: Sequence[Task], execution: Ex
             return
         handles = pool.handles()
         ready = wait(list(handles), timeout=POLL_S)
-        busy = [k for k, w in enumerate(pool.workers) if w.task is not None or w.facts is None]
+        busy = [k for k, w in enumerate(pool.workers) if w.busy]
         for index in dict.fromkeys([handles[r] for r in ready] + busy):  # in order, each once
             event = _serve(pool, index, ready)
             if isinstance(event, Loss):
@@ -567,14 +582,14 @@ def _serve(pool: Pool, index: int, ready: list) -> tuple[str, Any] | Loss | None
     worker = pool.workers[index]
     if worker.output.open and worker.output.reader in ready:
         worker.output.pump()
-    if worker.retired or (worker.task is None and worker.facts is not None):
+    if worker.retired or worker.waiting:
         return None
     if worker.conn in ready:
         for _ in range(MAX_MESSAGES):  # bounded: a worker that never stops writing is still timed
             event = _message(pool, index)
             if event is not None:
                 return event
-            if worker.retired or (worker.task is None and worker.facts is not None) or not _pending(worker):
+            if worker.retired or worker.waiting or not _pending(worker):
                 break
     elif worker.process.sentinel in ready:
         return _lose(pool, index, timed_out=False)
