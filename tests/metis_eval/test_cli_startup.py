@@ -266,3 +266,24 @@ def test_a_source_that_does_not_settle_the_options_is_left_to_the_import(sources
 
 def test_a_module_that_cannot_be_found_is_left_to_the_import():
     assert read_factory("no_such_package.agent", "Agent") is None
+
+
+def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_workers_preload_them():
+    """What a ``score`` or ``leaderboard`` driver imports: its workers' heavy modules stay theirs.
+
+    scipy.signal (comfort's filter) and highway-env (reactive traffic) are imported where they
+    are used; the fork server imports them once for every worker it forks.
+    """
+    code = textwrap.dedent(
+        """
+        import json, sys
+        import metis_eval.cli.score_cmd, metis_eval.runs.execute, metis_eval.leaderboard.run, metis_eval.report
+        from metis_eval.runs.pool import PRELOAD
+        print(json.dumps([sorted(m for m in ("scipy.signal", "highway_env", "torch") if m in sys.modules), PRELOAD]))
+        """
+    )
+    proc = _python(code)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    imported, preload = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert imported == []
+    assert "scipy.signal" in preload and "scenarios.reactive" in preload and "scenarios.navsim_idm" in preload
