@@ -254,12 +254,15 @@ def cache(
     protocol: Annotated[str | None, typer.Option(help="one-stage or two-stage (default: the suite's).")] = None,
     traffic: Annotated[str | None, typer.Option(help="log, navsim-idm or reactive (default: the suite's).")] = None,
     lqr: Annotated[str, typer.Option(help="Tracker velocity fit: navsim or corrected.")] = "navsim",
+    num_scenes: Annotated[
+        int | None, typer.Option(min=1, help="Only the suite's first N scenes (those score --num-scenes N runs).")
+    ] = None,
 ) -> None:
     """Build the reference cache (NAVSIM's metric cache) of a suite ahead of scoring, with a progress bar.
 
-    Every scene gets the references of its protocol's frames and of a closed-loop stage 1, under
-    $METIS_EVAL_CACHE (else $METIS_EVAL_DATA/cache, else the user cache directory). Entries that
-    are already valid are kept; damaged or stale ones are rebuilt.
+    Every scene (or the first ``--num-scenes``) gets the references of its protocol's frames and
+    of a closed-loop stage 1, under $METIS_EVAL_CACHE (else $METIS_EVAL_DATA/cache, else the user
+    cache directory). Entries that are already valid are kept; damaged or stale ones are rebuilt.
     """
     import concurrent.futures
     import multiprocessing
@@ -282,7 +285,7 @@ def cache(
     except (FileNotFoundError, KeyError, ValueError) as err:
         fail(message_of(err))
     args = (suite, str(root) if root else None, protocol or default_protocol, traffic or default_traffic, lqr)
-    ids = loaded.scene_ids
+    ids = loaded.scene_ids[:num_scenes] if num_scenes else loaded.scene_ids
     chunks = [ids[i : i + 8] for i in range(0, len(ids), 8)]
     entries = 0
     with _progress() as bar:

@@ -106,9 +106,11 @@ def test_a_changed_key_is_not_reused(root, scene, monkeypatch):
 
 
 def test_scenarios_cache_builds_a_suite_ahead_of_time(root):
-    result = CliRunner().invoke(app, ["scenarios", "cache", "--suite", "mini", "--workers", "2"])
+    # Nine scenes (what `score --num-scenes 9` runs): two chunks (of up to 8 scenes) for the two
+    # workers, the same wiring as the whole suite's three.
+    result = CliRunner().invoke(app, ["scenarios", "cache", "--suite", "mini", "--workers", "2", "--num-scenes", "9"])
     assert result.exit_code == 0, result.output
-    assert "references ready" in result.output
-    assert len(list(root.rglob("*.npz"))) == 24 * 13  # 12 two-stage frames and stage 1 per scene
+    assert "references ready for 9 scenes" in result.output
+    assert len(list(root.rglob("*.npz"))) == 9 * 13  # 12 two-stage frames and stage 1 per scene
     again = CliRunner().invoke(app, ["scenarios", "cache", "--suite", "mini", "--protocol", "three-stage"])
     assert again.exit_code != 0 and "expected one-stage or two-stage" in again.output
