@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.logs import EgoLog, Tracks, TrafficLights
+from scenarios.logs import TRACK_STATE_FIELDS, EgoLog, Tracks, TrafficLights
 from scenarios.roadmap import Crosswalk, Lane, LaneShape, MapArea, RoadLine, RoadMap, StopLine, Walkway
 from scenarios.scenario import Route, Stage2Variant, WalkTask
 from scenarios.types import AreaLayer
@@ -278,11 +278,8 @@ def track_step_to_dict(tracks: Tracks, step: int) -> dict[str, Any]:
     return {
         "step": step,
         "ids": tracks.ids[valid].tolist(),
-        **{name: _floats(getattr(tracks, name)[valid, step]) for name in ("x", "y", "heading", "vx", "vy")},
+        **{name: _floats(getattr(tracks, name)[valid, step]) for name in TRACK_STATE_FIELDS},
     }
-
-
-TRACK_COLUMNS = ("x", "y", "heading", "vx", "vy")
 
 
 def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]], num_steps: int) -> Tracks:
@@ -296,7 +293,7 @@ def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]],
     index = {int(agent_id): i for i, agent_id in enumerate(ids)}
     rows: list[int] = []
     columns: list[int] = []
-    gathered: dict[str, list[float]] = {name: [] for name in TRACK_COLUMNS}
+    gathered: dict[str, list[float]] = {name: [] for name in TRACK_STATE_FIELDS}
     for message in steps:
         step = require(message, "step", "tracks.step")
         field = f"tracks[step {step}]"
@@ -314,7 +311,7 @@ def tracks_from_dicts(agents: Mapping[str, Any], steps: list[Mapping[str, Any]],
     shape = (ids.shape[0], num_steps)
     valid = np.zeros(shape, dtype=bool)
     valid[rows, columns] = True
-    arrays = {name: np.zeros(shape, dtype=np.float64) for name in TRACK_COLUMNS}
+    arrays = {name: np.zeros(shape, dtype=np.float64) for name in TRACK_STATE_FIELDS}
     for name, values in gathered.items():
         arrays[name][rows, columns] = np.array(values, dtype=np.float64)
     return Tracks(

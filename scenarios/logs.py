@@ -17,7 +17,7 @@ from scenarios.geometry import box_corners
 from scenarios.types import STATE_DIM, AgentType, LightState
 from scenarios.validation import ValidationError, check_array, check_enum_values
 
-_TRACK_STATE_FIELDS = ("x", "y", "heading", "vx", "vy")
+TRACK_STATE_FIELDS = ("x", "y", "heading", "vx", "vy")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -74,7 +74,7 @@ class Tracks:
         stop = min(start + num_steps, self.num_steps)
         pad = ((0, 0), (0, num_steps - max(stop - start, 0)))
         return self.with_states(
-            **{name: np.pad(getattr(self, name)[:, start:stop], pad) for name in (*_TRACK_STATE_FIELDS, "valid")}
+            **{name: np.pad(getattr(self, name)[:, start:stop], pad) for name in (*TRACK_STATE_FIELDS, "valid")}
         )
 
     def at(self, step: int) -> Tracks:
@@ -82,7 +82,7 @@ class Tracks:
         if not 0 <= step < self.num_steps:
             return self.window(step, 1)
         return self.with_states(
-            **{name: getattr(self, name)[:, step : step + 1] for name in (*_TRACK_STATE_FIELDS, "valid")}
+            **{name: getattr(self, name)[:, step : step + 1] for name in (*TRACK_STATE_FIELDS, "valid")}
         )
 
     def without(self, rows: np.ndarray) -> Tracks:
@@ -98,7 +98,7 @@ class Tracks:
         return first.with_states(
             **{
                 name: np.concatenate([getattr(p, name) for p in parts], axis=1)
-                for name in (*_TRACK_STATE_FIELDS, "valid")
+                for name in (*TRACK_STATE_FIELDS, "valid")
             }
         )
 
@@ -143,7 +143,7 @@ class Tracks:
                 raise ValidationError(f"Tracks.{name}", "positive sizes", describe_min(getattr(self, name)))
         check_array("Tracks.valid", self.valid, np.bool_, (a, num_steps))
         t = self.valid.shape[1]
-        for name in _TRACK_STATE_FIELDS:
+        for name in TRACK_STATE_FIELDS:
             check_array(f"Tracks.{name}", getattr(self, name), np.float64, (a, t))
             _check_zero_when_invalid(f"Tracks.{name}", getattr(self, name), self.valid)
         _check_wrapped("Tracks.heading", self.heading)
