@@ -15,11 +15,14 @@ from agents.human import HumanAgent
 from agents.metis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 from agents.metis.consistency import PlanMemory
 from agents.metis.device import resolve_device, resolve_dtype
+from agents.metis.normalization import turning_acceleration
 from agents.metis.sampling import ORACLE_SELECTIONS, SELECTIONS, medoid, oracle_ade
 from agents.types import Observation, Trajectory
 from metrics.oracle import best_candidate, candidate_epdms
 
 METIS_DEVICE_KINDS = ("cpu", "cuda")
+LATERAL_ACCELERATIONS = ("auto", "history", "state")
+"""Where the model's lateral acceleration comes from (see ``MetisAgent``'s ``lateral_acceleration``)."""
 """Device types the agent runs on; ``auto`` never picks MPS (see the refusal in the constructor)."""
 
 
@@ -68,6 +71,16 @@ class MetisAgent(BaseAgent):
             loop, each new plan keeps this share of the previous one (re-timed to now, see
             :mod:`agents.metis.consistency`), so consecutive plans agree. 0 plans every round
             independently; pseudo mode always does.
+        lateral_acceleration: The ego status's lateral acceleration the model reads: ``history``
+            (forward speed times the yaw rate over the last 0.5 s of the pose history, see
+            :func:`~agents.metis.normalization.turning_acceleration`), ``state`` (the
+            observation's, as it comes) or ``auto``: what the checkpoint was trained on
+            (``history`` for checkpoints whose metadata says ``lateral_acceleration:
+            yaw_rate``, ``state`` for the older ones, trained on logged values). NAVSIM's
+            simulator, and so ours, reports a lateral acceleration of 0 for every simulated state,
+            while a logged turn reports its centripetal acceleration (about 2 m/s^2), so with
+            ``state`` a model trained on logs reads a closed-loop ego in mid-turn as not turning
+            (``benchmarks/turn_diagnostic.py``).
     """
 
     name = "metis"
@@ -90,12 +103,17 @@ class MetisAgent(BaseAgent):
         dtype: str = "auto",
         compile: bool = False,
         consistency: float = 0.5,
+        lateral_acceleration: str = "auto",
     ) -> None:
         if not 0.0 <= float(consistency) < 1.0:
             raise ValueError(f"metis: consistency: expected a weight in [0, 1), found {consistency}")
         if int(steps) < 1 or int(num_samples) < 1:
             raise ValueError(f"metis: steps and num_samples must be at least 1, found {steps} and {num_samples}")
         _check_selection(selection)
+        if lateral_acceleration not in LATERAL_ACCELERATIONS:
+            raise ValueError(
+                f"metis: lateral_acceleration: expected one of {LATERAL_ACCELERATIONS}, found {lateral_acceleration!r}"
+            )
         # Resolved before the checkpoint is read, so an unavailable device is the first and only error.
         if str(device).strip().lower().startswith("mps"):
             raise ValueError(
@@ -115,6 +133,7 @@ class MetisAgent(BaseAgent):
             raise ValueError(
                 f"{self.checkpoint}: a 'joint'-mask model needs with_video=True (its actions attend video)"
             )
+        self.lateral_acceleration = trained_lateral(self.policy.metadata, lateral_acceleration)
         self.steps, self.num_samples, self.selection = int(steps), int(num_samples), selection
         self.with_video, self.cache, self.seed = bool(with_video), bool(cache), int(seed)
         if show_future and not with_video:
@@ -186,7 +205,7 @@ class MetisAgent(BaseAgent):
         current = policy.encode_current(np.stack([o.camera for o in observations]))
         ctx = policy.context(
             np.stack([o.ego_status.velocity for o in observations]),
-            np.stack([o.ego_status.acceleration for o in observations]),
+            np.stack([self._acceleration(o) for o in observations]),
             np.array([o.ego_status.command for o in observations]),
             [o.instruction for o in observations],
         )
@@ -200,6 +219,14 @@ class MetisAgent(BaseAgent):
         if self.show_future:
             plans = [self._with_future(p, current, out.future, i) for i, p in enumerate(plans)]
         return plans
+
+    def _acceleration(self, observation: Observation) -> np.ndarray:
+        """(2,) the acceleration the model reads (see ``lateral_acceleration``)."""
+        acceleration = np.asarray(observation.ego_status.acceleration, dtype=np.float64)
+        if self.lateral_acceleration == "state":
+            return acceleration
+        lateral = turning_acceleration(observation.ego_status.velocity, observation.history)
+        return np.array([acceleration[0], lateral])
 
     @property
     def checkpoint_sha256(self) -> str:
@@ -233,6 +260,13 @@ class MetisAgent(BaseAgent):
         if self.selection == "oracle_ade":
             return oracle_ade(candidates, self._expert.act(observation).poses)
         return best_candidate(candidate_epdms(truth.scenario, truth.step, truth.ego_state, candidates))
+
+
+def trained_lateral(metadata: dict, option: str) -> str:
+    """``history`` or ``state``: the option, or for ``auto`` what the checkpoint's training data used."""
+    if option != "auto":
+        return option
+    return "history" if metadata.get("lateral_acceleration") == "yaw_rate" else "state"
 
 
 def _check_selection(selection: str) -> None:

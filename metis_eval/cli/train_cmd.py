@@ -32,13 +32,19 @@ def train(
     ctx: typer.Context,
     preset: Annotated[str, typer.Option(help="Model preset: tiny (CPU) or paper (6B).")] = "tiny",
     suite: Annotated[
-        str, typer.Option(help="Training suite (generate it first with `scenarios generate`).")
-    ] = "navtrain",
+        list[str],
+        typer.Option(
+            help="Training suite (generate it first with `scenarios generate`), or SUITE:N for its first N "
+            "scenes; repeat it for a mixture (--suite navtrain:1000 --suite town-train:200)."
+        ),
+    ] = ["navtrain"],  # noqa: B006 (typer's list default; never mutated)
     mask: Annotated[str, typer.Option(help="Attention mask: asymmetric, joint or isolated.")] = "asymmetric",
     steps: Annotated[int, typer.Option(min=1, help="MoT optimiser steps.")] = 3000,
     out: Annotated[Path | None, typer.Option(help="Checkpoint directory (default out/metis-<preset>-<mask>).")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from <out>/train_state if it exists.")] = False,
-    num_scenes: Annotated[int | None, typer.Option(min=1, help="Use only the first scenes of the suite.")] = None,
+    num_scenes: Annotated[
+        int | None, typer.Option(min=1, help="Use only the first scenes of each suite given without :N.")
+    ] = None,
     root: Annotated[Path | None, typer.Option(help="Root directory holding generated suites.")] = None,
     batch_size: Annotated[int, typer.Option(min=1)] = 32,
     lr: Annotated[float, typer.Option(help="Peak AdamW learning rate.")] = 3e-4,
@@ -81,8 +87,11 @@ def train(
     from agents.metis.train import TrainOptions, make_runtime
     from metis_eval.walking.run import is_walking_suite
 
-    task = "walk" if is_walking_suite(suite) else "drive"  # the suite knows its task
-    config = _config(preset, mask, video_loss_weight, image_size, action_dim, task)
+    sources = _sources(suite, num_scenes)
+    tasks = {"walk" if is_walking_suite(s.suite) else "drive" for s in sources}  # the suite knows its task
+    if len(tasks) > 1:
+        fail(f"--suite {' --suite '.join(suite)}: a mixture must be all driving or all walking suites")
+    config = _config(preset, mask, video_loss_weight, image_size, action_dim, tasks.pop())
     if threads:
         torch.set_num_threads(threads)
     try:
@@ -98,10 +107,24 @@ def train(
         # Unset bounds keep DataSpec's defaults, so the data key (and the cache) of older runs holds.
         bounds = dict(lateral_m=recovery_lateral, heading_rad=recovery_heading)
         recovery = dict(perturbed=recovery_starts, **{k: v for k, v in bounds.items() if v is not None})
-        data_args = (suite, root, cache_dir, num_scenes, workers, recovery)
+        data_args = (sources, root, cache_dir, workers, recovery)
         _train_in_job(ctx, data_args, config, options, out, resume, runtime)
     finally:
         distributed.shutdown(runtime.env)
+
+
+def _sources(suites: list[str], num_scenes: int | None):
+    """The training mixture's sources from ``--suite`` values, or a CLI error naming the bad one."""
+    from metis_eval.training.data import Source
+
+    try:
+        sources = [Source.parse(text, num_scenes) for text in suites]
+    except ValueError as err:
+        fail(f"--suite {err}")
+    names = [s.suite for s in sources]
+    if len(set(names)) < len(names):
+        fail(f"--suite {' --suite '.join(suites)}: a suite is given twice; give each once, with :N for its scenes")
+    return sources
 
 
 def _config(
@@ -144,27 +167,33 @@ def _flag_of(err: ValueError) -> str:
 def _train_in_job(ctx, data_args, config, options, out, resume, runtime) -> None:
     """Data (rank 0 first), training, and the final line (rank 0 only).
 
-    ``data_args`` is (suite, root, cache_dir, num_scenes, workers, recovery), the last the
-    recovery starts' ``DataSpec`` fields.
+    ``data_args`` is (sources, root, cache_dir, workers, recovery): the mixture's
+    :class:`~metis_eval.training.data.Source` list, and last the recovery starts' ``DataSpec``
+    fields.
     """
     from agents.metis.train import train as run_training
-    from metis_eval.training.data import DataSpec
+    from metis_eval.training.data import LATERAL_ACCELERATION, DataSpec
     from metis_eval.training.walk_data import WalkDataSpec
 
     preset, mask, main = config.preset, config.mask, runtime.env.is_main
     walk = "-walk" if config.task == "walk" else ""
     out = out or Path("out") / f"metis-{preset}-{mask}{walk}"
-    suite, root, cache_dir, num_scenes, workers, recovery = data_args
+    sources, root, cache_dir, workers, recovery = data_args
     size = dict(image_height=config.image_height, image_width=config.image_width)
     # walking samples have no recovery starts: the waypoints are positions, not a lane to rejoin
     spec = WalkDataSpec(**size) if walk else DataSpec(**size, **recovery, seed=options.seed)
-    data, key = _job_training_data(runtime.env, suite, root, spec, cache_dir, num_scenes, workers)
+    data, key, counts = _job_training_data(runtime.env, sources, root, spec, cache_dir, workers)
     metadata = {
-        "suite": suite,
+        # one suite is named as it always was; a mixture as suite:N+suite:N, each source below
+        "suite": sources[0].suite if len(sources) == 1 else "+".join(s.label for s in sources),
         "data_key": key,
         "data_spec": {k: str(v) for k, v in dataclasses.asdict(spec).items()},
         "command": _command_line(ctx),
     }
+    if len(sources) > 1:
+        metadata["sources"] = counts
+    if not walk:  # how the ego status was built, so the agent reads the same (MetisAgent's lateral_acceleration)
+        metadata["lateral_acceleration"] = LATERAL_ACCELERATION
     with _bar(main) as bar:
         on_progress = _progress_reporter(bar) if main else None
         try:
@@ -175,7 +204,7 @@ def _train_in_job(ctx, data_args, config, options, out, resume, runtime) -> None
         _print_saved(out, policy.metadata)
 
 
-def _job_training_data(env, suite, root, spec, cache_dir, num_scenes, workers):
+def _job_training_data(env, sources, root, spec, cache_dir, workers):
     """The training data on every rank: rank 0 renders and caches it, then each node's first rank, then the rest.
 
     The order keeps ranks from rendering the same clips and racing to write the same cache
@@ -186,7 +215,7 @@ def _job_training_data(env, suite, root, spec, cache_dir, num_scenes, workers):
     result = None
     for turn in (env.rank == 0, env.rank != 0 and env.local_rank == 0, env.local_rank != 0):
         if turn:
-            result = _training_data(suite, root, spec, cache_dir, num_scenes, workers, quiet=not env.is_main)
+            result = _mixture_data(sources, root, spec, cache_dir, workers, quiet=not env.is_main)
         distributed.barrier(env)
     return result
 
@@ -228,9 +257,25 @@ def _command_line(ctx: typer.Context) -> str:
         value = ctx.params[param.name]
         if isinstance(value, bool):
             parts.append(param.opts[0] if value else param.secondary_opts[0])
+        elif isinstance(value, list | tuple):
+            parts += [item for v in value for item in (param.opts[0], str(v))]
         else:
             parts += [param.opts[0], str(value)]
     return shlex.join(parts)
+
+
+def _mixture_data(sources, root, spec, cache_dir, workers: int, quiet: bool = False):
+    """(data, key, per-source counts) of a mixture: each source built (or loaded) and cached alone."""
+    from metis_eval.training.data import concatenate, mixture_key
+
+    parts, keys, counts = [], [], []
+    for source in sources:
+        data, key = _training_data(source.suite, root, spec, cache_dir, source.num_scenes, workers, quiet)
+        parts.append(data)
+        keys.append(key)
+        counts.append({"suite": source.suite, "num_scenes": len(set(data.scene_ids.tolist())), "data_key": key})
+        counts[-1]["num_samples"] = len(data)
+    return concatenate(parts), mixture_key(keys), counts
 
 
 def _training_data(suite: str, root, spec, cache_dir, num_scenes, workers: int, quiet: bool = False):

@@ -5,7 +5,9 @@ before the log ends):
 
 - a **logged start**: the expert's state; the target is the expert's next 8 poses (0.5 .. 4 s) in
   its ego frame; the clip is the front camera at the start and at those 8 future times, with the
-  logged traffic;
+  logged traffic; the ego status is the logged velocity, longitudinal acceleration and, as lateral
+  acceleration, speed times the yaw rate over the last 0.5 s (what the agent computes from its
+  pose history, see ``_turning``);
 - ``perturbed`` **recovery starts**: the expert's state shifted sideways, turned and sped up or
   slowed down (as NAVSIM's navhard stage-2 starts are), and as target the LQR tracker's drive
   back onto the logged path (the offset fades out over ``rejoin_s``), so a closed-loop driver
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.metis.normalization import resize_frames
+from agents.metis.normalization import resize_frames, turning_acceleration
 from agents.metis.train import TrainingData
 from metis_eval.env.core import scene_boxes
 from metis_eval.sensors.camera import CameraConfig, FrontCamera
@@ -40,7 +42,9 @@ from scenarios.scenario import Scenario
 from scenarios.suites import Suite
 from scenarios.types import HISTORY_STEPS, PLAN_POSES, STAGE_STEPS
 
-BUILDER_VERSION = "2"
+BUILDER_VERSION = "3"  # 3: the lateral acceleration is speed x yaw rate (was the logged one)
+LATERAL_ACCELERATION = "yaw_rate"
+"""What a sample's lateral acceleration is (written to the checkpoint, read by the agent's ``auto``)."""
 PLAN_STRIDE = 5  # log steps between plan poses (0.5 s)
 
 
@@ -107,6 +111,18 @@ def _recovery(log: np.ndarray, step: int, rng: np.random.Generator, spec: DataSp
     return start, simulate_reference(reference[None], initial)[0]
 
 
+def _turning(log: np.ndarray, step: int, state: np.ndarray) -> float:
+    """The lateral acceleration a sample's model reads: the start's speed times the log's yaw rate.
+
+    The agent reads the same quantity from its pose history (``turning_acceleration``), because
+    a simulated state's own lateral acceleration is 0 (NAVSIM's simulator) while a logged one is
+    not: trained on the logged value, a model reads a closed-loop ego in mid-turn as going
+    straight. A recovery start keeps the log's yaw rate (its offset is a shift, not a turn).
+    """
+    before = wrap_angle(log[step - PLAN_STRIDE, 2] - log[step, 2])  # heading 0.5 s ago, in the frame of now
+    return turning_acceleration(state[[3, 4]], np.array([[0.0, 0.0, before], [0.0, 0.0, 0.0]]))
+
+
 def scene_samples(scenario: Scenario, spec: DataSpec, scene_index: int) -> dict[str, np.ndarray]:
     """Every sample of one scene, as arrays with a leading sample axis."""
     camera = FrontCamera(scenario.roadmap, spec.camera)
@@ -126,7 +142,7 @@ def scene_samples(scenario: Scenario, spec: DataSpec, scene_index: int) -> dict[
             rows["frames"].append(resize_frames(np.stack(clip), spec.image_height, spec.image_width))
             rows["poses"].append(to_local(future[:, :3], state[:3]))
             rows["velocity"].append(state[[3, 4]])
-            rows["acceleration"].append(state[[5, 6]])
+            rows["acceleration"].append(np.array([state[5], _turning(log, step, state)]))
             rows["command"].append(int(command_at(scenario.roadmap, scenario.route, state[:2])))
     out = {k: np.stack(v) for k, v in rows.items()}
     out["scene_ids"] = np.array([scenario.id] * len(out["poses"]))
@@ -212,6 +228,62 @@ def load_training_data(directory: Path) -> TrainingData:
     present = [n for n in OPTIONAL_FIELDS if (directory / f"{n}.npy").is_file()]
     names = FIELDS + tuple(present)
     return TrainingData(**{name: np.load(directory / f"{name}.npy", allow_pickle=False) for name in names})
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """One suite of a training mixture and how many of its first scenes it gives.
+
+    Attributes:
+        suite: A generated suite's name.
+        num_scenes: Its first scenes to use (None: all of them).
+    """
+
+    suite: str
+    num_scenes: int | None = None
+
+    @classmethod
+    def parse(cls, text: str, default_scenes: int | None = None) -> Source:
+        """``SUITE`` or ``SUITE:N``; a bare suite takes ``default_scenes``.
+
+        Raises:
+            ValueError: Naming the text, when N is not a positive integer or the suite is empty.
+        """
+        name, sep, count = str(text).partition(":")
+        if not name.strip():
+            raise ValueError(f"{text!r}: expected SUITE or SUITE:N, found no suite name")
+        if not sep:
+            return cls(name.strip(), default_scenes)
+        if not count.strip().isdigit() or int(count) < 1:
+            raise ValueError(f"{text!r}: expected SUITE:N with N a positive number of scenes, found {count!r}")
+        return cls(name.strip(), int(count))
+
+    @property
+    def label(self) -> str:
+        """``suite`` or ``suite:N`` (how a checkpoint names its data)."""
+        return self.suite if self.num_scenes is None else f"{self.suite}:{self.num_scenes}"
+
+
+def mixture_key(keys: list[str]) -> str:
+    """One data key for a mixture: a source's own key when there is one, else a digest of all."""
+    if len(keys) == 1:
+        return keys[0]  # a one-suite run keeps the key (and the checkpoint metadata) it always had
+    return hashlib.sha256(json.dumps(keys).encode()).hexdigest()[:16]
+
+
+def concatenate(parts: list[TrainingData]) -> TrainingData:
+    """One training set from several, in order (a mixture's sources, each built and cached alone).
+
+    Raises:
+        ValueError: When the parts disagree on having a walking ``target`` (driving and walking
+            data cannot be mixed).
+    """
+    if len(parts) == 1:
+        return parts[0]
+    if len({p.target is None for p in parts}) > 1:
+        raise ValueError("a training mixture cannot mix walking and driving data")
+    fields = FIELDS + (() if parts[0].target is None else OPTIONAL_FIELDS)
+    return TrainingData(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in fields})
 
 
 def load_or_build(

@@ -12,7 +12,7 @@ import torch
 
 from agents.metis.checkpoint import load_checkpoint
 from agents.metis.config import preset
-from agents.metis.normalization import resize_frames
+from agents.metis.normalization import resize_frames, turning_acceleration
 from agents.metis.train import TrainingData, TrainOptions, learning_rate, train
 from metis_eval.env import core
 from metis_eval.env.config import EnvConfig
@@ -57,6 +57,12 @@ def test_logged_samples_are_the_expert_future_and_the_env_camera(mini):
     state = core.reset(scenario, EnvConfig(), start=first)
     obs = core.observe(state, core.Sensors(scenario, EnvConfig()))
     assert np.array_equal(out["frames"][0, 0], resize_frames(obs.camera[None], 64, 64)[0])
+    # the ego status is what the agent reads there: the lateral acceleration from the pose
+    # history, not the state's (a simulated state's is always 0, a logged one's is not)
+    read = [obs.ego_status.acceleration[0], turning_acceleration(obs.ego_status.velocity, obs.history)]
+    assert np.allclose(out["acceleration"][0], read, rtol=0, atol=1e-12)
+    yaw_rate = (log[first, 2] - log[first - 5, 2]) / 0.5
+    assert out["acceleration"][0][1] == pytest.approx(log[first, 3] * yaw_rate, abs=1e-9)
 
 
 def test_recovery_samples_start_off_the_log_and_rejoin_it(mini):
@@ -169,3 +175,47 @@ def test_the_train_command_end_to_end(tmp_path):
     assert (spec["lateral_m"], spec["heading_rad"], spec["perturbed"]) == ("0.8", "0.2", "1"), spec
     command = policy.metadata["command"]
     assert command.startswith("metis-eval train --preset tiny --suite mini") and "--steps 2" in command, command
+
+
+def test_a_mixture_trains_on_each_suites_first_scenes_and_names_them(tmp_path):
+    from typer.testing import CliRunner
+
+    from metis_eval.cli.main import app
+    from metis_eval.training.data import load_or_build
+
+    out, cache = tmp_path / "ckpt", tmp_path / "cache"
+    args = ["train", "--suite", "mini:2", "--suite", "town-mini:1", "--steps", "1", "--codec-steps", "1"]
+    args += ["--batch-size", "2", "--save-every", "0", "--out", str(out), "--cache-dir", str(cache)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    meta = load_checkpoint(out).metadata
+    assert meta["suite"] == "mini:2+town-mini:1" and meta["num_scenes"] == 3, meta
+    assert [(s["suite"], s["num_scenes"]) for s in meta["sources"]] == [("mini", 2), ("town-mini", 1)]
+    # each source is the one-suite build of the same scenes, cached under the one-suite key
+    spec = DataSpec(seed=0)
+    alone, key = load_or_build(load_suite("mini"), spec, cache, num_scenes=2)
+    assert meta["sources"][0]["data_key"] == key and meta["sources"][0]["num_samples"] == len(alone)
+    assert meta["num_samples"] == sum(s["num_samples"] for s in meta["sources"])
+    assert "--suite mini:2 --suite town-mini:1" in meta["command"], meta["command"]
+    assert meta["lateral_acceleration"] == "yaw_rate"  # what the agent's `auto` reads
+
+
+@pytest.mark.parametrize(
+    ("suites", "expected"),
+    [
+        (["mini:0"], "N a positive number of scenes, found '0'"),
+        (["mini:x"], "found 'x'"),
+        ([":3"], "found no suite name"),
+        (["mini", "mini:2"], "a suite is given twice"),
+        (["mini", "citywalk-mini"], "all driving or all walking suites"),
+    ],
+)
+def test_a_bad_mixture_is_refused_naming_the_flag(suites, expected, tmp_path):
+    from typer.testing import CliRunner
+
+    from metis_eval.cli.main import app
+
+    args = ["train", *[a for s in suites for a in ("--suite", s)], "--steps", "1", "--out", str(tmp_path / "c")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code != 0 and "--suite" in result.output and expected in result.output, result.output
+    assert not (tmp_path / "c").exists()

@@ -98,3 +98,35 @@ def test_the_shipped_checkpoint_loads():
         and training["steps"] >= 1000
         and training["command"].startswith("metis-eval train")
     )
+
+
+def test_the_model_reads_the_lateral_acceleration_from_the_pose_history_unless_told_the_state(checkpoint):
+    # a simulated ego in mid-turn: its state says a_y = 0 (as NAVSIM's simulator leaves it), while
+    # its history turned 0.1 rad in the last 0.5 s at 8 m/s: 8 x 0.2 rad/s = 1.6 m/s^2
+    history = np.array([[-12.0, 0.9, -0.3], [-8.0, 0.4, -0.2], [-4.0, 0.1, -0.1], [0.0, 0.0, 0.0]])
+    turning = Observation(
+        camera=_observation(0).camera,
+        bev=None,
+        ego_status=EgoStatus(np.array([8.0, 0.0]), np.array([0.3, 0.0]), command=0),
+        history=history,
+        instruction="Turn left.",
+        time_s=0.0,
+        scene_id="scene-turn",
+    )
+    from_history = make_agent("metis", checkpoint=str(checkpoint), steps=2, lateral_acceleration="history")
+    from_state = make_agent("metis", checkpoint=str(checkpoint), steps=2, lateral_acceleration="state")
+    np.testing.assert_allclose(from_history._acceleration(turning), [0.3, 1.6], atol=1e-12)
+    np.testing.assert_allclose(from_state._acceleration(turning), [0.3, 0.0], atol=0)
+    assert np.abs(from_history.act(turning).poses - from_state.act(turning).poses).max() > 1e-4
+    with pytest.raises(ValueError, match="lateral_acceleration: expected one of"):
+        make_agent("metis", checkpoint=str(checkpoint), lateral_acceleration="log")
+
+
+def test_auto_reads_the_lateral_acceleration_the_checkpoint_was_trained_on(checkpoint, tmp_path):
+    assert make_agent("metis", checkpoint=str(checkpoint)).lateral_acceleration == "state"  # no such metadata
+    policy = load_checkpoint(checkpoint)
+    yaw_rate = save_checkpoint(policy, tmp_path / "yaw", metadata={"lateral_acceleration": "yaw_rate"})
+    assert make_agent("metis", checkpoint=str(yaw_rate)).lateral_acceleration == "history"
+    assert make_agent("metis", checkpoint=str(yaw_rate), lateral_acceleration="state").lateral_acceleration == "state"
+    # the shipped checkpoints were trained on logged values: their plans are what they were
+    assert make_agent("metis").lateral_acceleration == "state"
