@@ -33,14 +33,14 @@ import sys
 
 import numpy as np
 
-from metis_eval.training.data import PLAN_STRIDE, start_steps
+from metis_eval.training.data import PLAN_STRIDE, DataSpec, start_steps
 from scenarios.commands import command_at
 from scenarios.geometry import to_local, wrap_angle
 from scenarios.suites import load_suite
 from scenarios.types import STAGE_STEPS, Command
 
 TURNING_RAD = 0.3  # logged heading change over the 4 s plan that makes a start a turning one
-START_STRIDE = 5  # log steps between starts, as the training builder draws them
+START_STRIDE = DataSpec().start_stride  # log steps between starts, as the training builder draws them
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,9 +130,9 @@ def with_lateral(observation, lateral: str):
     from agents.metis.agent import turning_acceleration
 
     status = observation.ego_status
-    ay = {"logged": status.acceleration[1], "zero": 0.0}.get(lateral)
-    if ay is None:
-        ay = turning_acceleration(status.velocity, observation.history)
+    if lateral == "logged":
+        return observation
+    ay = 0.0 if lateral == "zero" else turning_acceleration(status.velocity, observation.history)
     status = dataclasses.replace(status, acceleration=np.array([status.acceleration[0], ay]))
     return dataclasses.replace(observation, ego_status=status)
 

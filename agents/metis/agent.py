@@ -21,9 +21,9 @@ from agents.types import Observation, Trajectory
 from metrics.oracle import best_candidate, candidate_epdms
 
 METIS_DEVICE_KINDS = ("cpu", "cuda")
+"""Device types the agent runs on; ``auto`` never picks MPS (see the refusal in the constructor)."""
 LATERAL_ACCELERATIONS = ("auto", "history", "state")
 """Where the model's lateral acceleration comes from (see ``MetisAgent``'s ``lateral_acceleration``)."""
-"""Device types the agent runs on; ``auto`` never picks MPS (see the refusal in the constructor)."""
 
 
 class MetisAgent(BaseAgent):

@@ -165,8 +165,12 @@ def turning_acceleration(velocity: np.ndarray, history: np.ndarray) -> float:
     """
     if len(history) < 2:
         return 0.0
-    yaw_rate = -float(history[-2, 2]) / PLAN_DT
-    return float(velocity[0]) * yaw_rate
+    return centripetal_acceleration(float(velocity[0]), float(history[-2, 2]))
+
+
+def centripetal_acceleration(speed: float, heading_before: float) -> float:
+    """``speed`` (m/s) times the yaw rate from ``heading_before``, the heading 0.5 s ago in rad in the frame of now."""
+    return speed * (-heading_before / PLAN_DT)  # this order: the arithmetic the first v3 data used
 
 
 def ego_vector(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarray, stats: NormStats) -> np.ndarray:

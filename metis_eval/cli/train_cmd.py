@@ -266,6 +266,8 @@ def _command_line(ctx: typer.Context) -> str:
 
 def _mixture_data(sources, root, spec, cache_dir, workers: int, quiet: bool = False):
     """(data, key, per-source counts) of a mixture: each source built (or loaded) and cached alone."""
+    import numpy as np
+
     from metis_eval.training.data import concatenate, mixture_key
 
     parts, keys, counts = [], [], []
@@ -273,8 +275,8 @@ def _mixture_data(sources, root, spec, cache_dir, workers: int, quiet: bool = Fa
         data, key = _training_data(source.suite, root, spec, cache_dir, source.num_scenes, workers, quiet)
         parts.append(data)
         keys.append(key)
-        counts.append({"suite": source.suite, "num_scenes": len(set(data.scene_ids.tolist())), "data_key": key})
-        counts[-1]["num_samples"] = len(data)
+        scenes = len(np.unique(data.scene_ids))
+        counts.append({"suite": source.suite, "num_scenes": scenes, "data_key": key, "num_samples": len(data)})
     return concatenate(parts), mixture_key(keys), counts
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.metis.normalization import resize_frames, turning_acceleration
+from agents.metis.normalization import centripetal_acceleration, resize_frames
 from agents.metis.train import TrainingData
 from metis_eval.env.core import scene_boxes
 from metis_eval.sensors.camera import CameraConfig, FrontCamera
@@ -120,7 +120,7 @@ def _turning(log: np.ndarray, step: int, state: np.ndarray) -> float:
     straight. A recovery start keeps the log's yaw rate (its offset is a shift, not a turn).
     """
     before = wrap_angle(log[step - PLAN_STRIDE, 2] - log[step, 2])  # heading 0.5 s ago, in the frame of now
-    return turning_acceleration(state[[3, 4]], np.array([[0.0, 0.0, before], [0.0, 0.0, 0.0]]))
+    return centripetal_acceleration(float(state[3]), float(before))
 
 
 def scene_samples(scenario: Scenario, spec: DataSpec, scene_index: int) -> dict[str, np.ndarray]:
