@@ -64,14 +64,19 @@ bench: setup
 	$(BIN)/python benchmarks/bench_runs.py
 
 # Rebuilds the shipped Metis checkpoint (agents/metis/default) from scratch: deterministic
-# navtrain scenes, clips with two recovery starts per logged start, then codec + MoT training.
-# About 1 h 30 min on 2 cores (README, "The shipped checkpoint"); not part of CI.
-CHECKPOINT_SCENES ?= 1000
+# navtrain and town-train scenes, clips with two recovery starts per logged start, then codec +
+# MoT training on the mixture. About 1 h 15 min on 2 cores (docs/metis.md, "The shipped
+# checkpoint"); not part of CI. CHECKPOINT_OUT writes it elsewhere (to compare before replacing).
+CHECKPOINT_SCENES ?= 600
+CHECKPOINT_TOWN_SCENES ?= 200
 CHECKPOINT_STEPS ?= 6500
+CHECKPOINT_OUT ?= agents/metis/default
 checkpoint: setup
 	$(BIN)/metis-eval scenarios generate --suite navtrain --num $(CHECKPOINT_SCENES) --workers 2
-	$(BIN)/metis-eval train --preset tiny --suite navtrain --mask asymmetric --steps $(CHECKPOINT_STEPS) \
-		--recovery-starts 2 --seed 0 --workers 2 --threads 2 --out agents/metis/default
+	$(BIN)/metis-eval scenarios generate --suite town-train --num $(CHECKPOINT_TOWN_SCENES) --workers 2
+	$(BIN)/metis-eval train --preset tiny --suite navtrain:$(CHECKPOINT_SCENES) \
+		--suite town-train:$(CHECKPOINT_TOWN_SCENES) --mask asymmetric --steps $(CHECKPOINT_STEPS) \
+		--recovery-starts 2 --seed 0 --workers 2 --threads 2 --out $(CHECKPOINT_OUT)
 
 # The paper's ablations on this benchmark (configs/ablation.toml): seven variants trained on one
 # budget, scored on navtest, each paired with the default. About 85 minutes on 2 cores; stop it
