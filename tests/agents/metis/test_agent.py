@@ -94,7 +94,8 @@ def test_the_shipped_checkpoint_loads():
     assert (DEFAULT_CHECKPOINT / "model.safetensors").stat().st_size <= 25 * 2**20
     training = policy.metadata
     assert (
-        training["suite"] == "navtrain"
+        training["suite"] == "navtrain:600+town-train:200"
+        and training["lateral_acceleration"] == "yaw_rate"
         and training["steps"] >= 1000
         and training["command"].startswith("metis-eval train")
     )
@@ -128,5 +129,8 @@ def test_auto_reads_the_lateral_acceleration_the_checkpoint_was_trained_on(check
     yaw_rate = save_checkpoint(policy, tmp_path / "yaw", metadata={"lateral_acceleration": "yaw_rate"})
     assert make_agent("metis", checkpoint=str(yaw_rate)).lateral_acceleration == "history"
     assert make_agent("metis", checkpoint=str(yaw_rate), lateral_acceleration="state").lateral_acceleration == "state"
-    # the shipped checkpoints were trained on logged values: their plans are what they were
-    assert make_agent("metis").lateral_acceleration == "state"
+    # the shipped checkpoint was trained on speed x yaw rate; the previous ones on logged values,
+    # and their plans are what they were
+    assert make_agent("metis").lateral_acceleration == "history"
+    for previous in ("v1", "v2"):
+        assert make_agent("metis", checkpoint=str(DEFAULT_CHECKPOINT.parent / previous)).lateral_acceleration == "state"
