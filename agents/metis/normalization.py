@@ -98,17 +98,21 @@ def _shown(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+STD_FLOOR = 1e-3
+"""The smallest standard deviation a statistic keeps: a column below it was constant in training."""
+
+
 def fit_stats(velocity: np.ndarray, acceleration: np.ndarray, poses: np.ndarray, latents: np.ndarray) -> NormStats:
-    """Statistics of a training set (stds floored at 1e-3 so constant columns stay finite)."""
+    """Statistics of a training set (stds floored at ``STD_FLOOR`` so constant columns stay finite)."""
     ego = np.concatenate([velocity, acceleration], axis=1).astype(np.float64)
     flat = latents.astype(np.float64).transpose(1, 0, 2, 3, 4).reshape(latents.shape[1], -1)
     return NormStats(
         ego.mean(0),
-        np.maximum(ego.std(0), 1e-3),
+        np.maximum(ego.std(0), STD_FLOOR),
         poses.astype(np.float64).mean(0),
-        np.maximum(poses.astype(np.float64).std(0), 1e-3),
+        np.maximum(poses.astype(np.float64).std(0), STD_FLOOR),
         flat.mean(1),
-        np.maximum(flat.std(1), 1e-3),
+        np.maximum(flat.std(1), STD_FLOOR),
     )
 
 
@@ -176,13 +180,18 @@ def centripetal_acceleration(speed: float, heading_before: float) -> float:
 def ego_vector(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarray, stats: NormStats) -> np.ndarray:
     """(B, 8) model ego input: command one-hot (4), then z-scored velocity (2) and acceleration (2).
 
-    The order (command, velocity, acceleration) is FastWAM_navsim's and is frozen here.
+    The order (command, velocity, acceleration) is FastWAM_navsim's and is frozen here. A column
+    that was constant in training (its std at ``STD_FLOOR``: the lateral velocity of every
+    generated drive is exactly 0) enters as 0, its training value: the model never saw it vary,
+    and z-scored by the floor a real log's few cm/s of sideslip would read as 40 standard
+    deviations and send the plan hundreds of metres away.
     """
     command = np.asarray(command, dtype=np.int64)
     if np.any((command < 0) | (command >= NUM_COMMANDS)):
         raise ValueError(f"command: expected values in 0..{NUM_COMMANDS - 1}, found {np.unique(command).tolist()}")
     onehot = np.eye(NUM_COMMANDS)[command]
     motion = (np.concatenate([velocity, acceleration], axis=-1) - stats.ego_mean) / stats.ego_std
+    motion = np.where(stats.ego_std <= STD_FLOOR, 0.0, motion)
     return np.concatenate([onehot, motion], axis=-1)
 
 
