@@ -29,9 +29,11 @@ def _observation(scene, config=PSEUDO, *, privileged=True, stage=1, expert_log=N
 
 @pytest.fixture(scope="module")
 def observations():
-    """Privileged observations: t0 of two scenes, a synthetic stage-2 start, and closed loop 0.5 s in (off the log)."""
+    """Privileged observations: t0 of three scenes, a synthetic stage-2 start, and closed loop 0.5 s in (off the log)."""
     mini = load_suite("mini")
     cut_in, following = mini.load("mini-00003-cut_in"), mini.load("mini-00000-following")
+    # a frame where the shipped checkpoint's oracle choice is not its medoid (checked below)
+    lane_change = mini.load("mini-00011-lane_change")
     synthetic = cut_in.stage2_scenario(1)
     closed = dataclasses.replace(PSEUDO, mode="closed-loop")
     state = core.reset(following, closed)
@@ -40,6 +42,7 @@ def observations():
     return {
         "cut_in": _observation(cut_in),
         "following": _observation(following),
+        "lane_change": _observation(lane_change),
         "s2": _observation(synthetic, stage=2, expert_log=cut_in.ego.states),
         "closed": drifted,
     }
