@@ -65,7 +65,7 @@ bench: setup
 
 # Rebuilds the shipped Metis checkpoint (agents/metis/default) from scratch: deterministic
 # navtrain and town-train scenes, clips with two recovery starts per logged start, then codec +
-# MoT training on the mixture. About 1 h 15 min on 2 cores (docs/metis.md, "The shipped
+# MoT training on the mixture. About 67 min on 2 cores (docs/metis.md, "The shipped
 # checkpoint"); not part of CI. CHECKPOINT_OUT writes it elsewhere (to compare before replacing).
 CHECKPOINT_SCENES ?= 600
 CHECKPOINT_TOWN_SCENES ?= 200
