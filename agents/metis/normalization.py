@@ -177,21 +177,28 @@ def centripetal_acceleration(speed: float, heading_before: float) -> float:
     return speed * (-heading_before / PLAN_DT)  # this order: the arithmetic the first v3 data used
 
 
+def _zscored_ego(values: np.ndarray, stats: NormStats) -> np.ndarray:
+    """(B, 4) ego columns z-scored by ``stats``; a column constant in training (std at ``STD_FLOOR``) is 0.
+
+    The model never saw such a column vary, so 0 (its training value) is the only input it knows:
+    divided by the floor, a real log's few cm/s of lateral velocity (exactly 0 in every generated
+    drive) read as 40 standard deviations and sent a plan hundreds of metres away.
+    """
+    motion = (values - stats.ego_mean) / stats.ego_std
+    return np.where(stats.ego_std <= STD_FLOOR, 0.0, motion)
+
+
 def ego_vector(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarray, stats: NormStats) -> np.ndarray:
     """(B, 8) model ego input: command one-hot (4), then z-scored velocity (2) and acceleration (2).
 
     The order (command, velocity, acceleration) is FastWAM_navsim's and is frozen here. A column
-    that was constant in training (its std at ``STD_FLOOR``: the lateral velocity of every
-    generated drive is exactly 0) enters as 0, its training value: the model never saw it vary,
-    and z-scored by the floor a real log's few cm/s of sideslip would read as 40 standard
-    deviations and send the plan hundreds of metres away.
+    constant in training enters as 0 (``_zscored_ego``).
     """
     command = np.asarray(command, dtype=np.int64)
     if np.any((command < 0) | (command >= NUM_COMMANDS)):
         raise ValueError(f"command: expected values in 0..{NUM_COMMANDS - 1}, found {np.unique(command).tolist()}")
     onehot = np.eye(NUM_COMMANDS)[command]
-    motion = (np.concatenate([velocity, acceleration], axis=-1) - stats.ego_mean) / stats.ego_std
-    motion = np.where(stats.ego_std <= STD_FLOOR, 0.0, motion)
+    motion = _zscored_ego(np.concatenate([velocity, acceleration], axis=-1), stats)
     return np.concatenate([onehot, motion], axis=-1)
 
 
@@ -220,7 +227,7 @@ def walk_vector(velocity: np.ndarray, target: np.ndarray, stats: NormStats) -> n
         ],
         axis=-1,
     )
-    motion = (np.concatenate([velocity, target], axis=-1) - stats.ego_mean) / stats.ego_std
+    motion = _zscored_ego(np.concatenate([velocity, target], axis=-1), stats)
     return np.concatenate([head, motion], axis=-1)
 
 

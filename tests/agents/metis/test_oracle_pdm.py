@@ -29,7 +29,7 @@ def _observation(scene, config=PSEUDO, *, privileged=True, stage=1, expert_log=N
 
 @pytest.fixture(scope="module")
 def observations():
-    """Privileged observations: t0 of three scenes, a synthetic stage-2 start, and closed loop 0.5 s in (off the log)."""
+    """Privileged observations: t0 of three scenes, a synthetic stage-2 start, closed loop 0.5 s in (off the log)."""
     mini = load_suite("mini")
     cut_in, following = mini.load("mini-00003-cut_in"), mini.load("mini-00000-following")
     # a frame where the shipped checkpoint's oracle choice is not its medoid (checked below)
