@@ -36,6 +36,9 @@ class TrainBudget:
         threads: torch CPU threads of the training process (None: torch's default).
         save_every: Resumable state every N steps (an interrupted ablation continues from there).
         cache_dir: Where rendered training clips are cached (None: ``<out>/training-data``).
+        isolate: Train each variant in a process of its own (``metis-eval train``); false runs
+            the same command line in the calling process, which imports torch once for all the
+            variants (the quick run: seconds per variant) but shares its fate with the caller.
     """
 
     suite: str = "navtrain"
@@ -48,6 +51,7 @@ class TrainBudget:
     threads: int | None = None
     save_every: int = 250
     cache_dir: str | None = None
+    isolate: bool = True
 
 
 @dataclasses.dataclass(frozen=True)

@@ -54,10 +54,25 @@ def ensure_suite(suite: str, num_scenes: int | None, root: str | None, workers: 
     _call(command + (["--out", root] if root else []), f"generating {suite}")
 
 
-def _call(command: list[str], what: str) -> None:
-    result = subprocess.run(command, check=False)
-    if result.returncode != 0:
-        raise AblationError(f"{what} failed (exit {result.returncode}): {' '.join(command)}")
+def _call(command: list[str], what: str, isolate: bool = True) -> None:
+    """Run a ``metis-eval`` command line (from :func:`_cli`) in a process of its own, or in this one."""
+    code = subprocess.run(command, check=False).returncode if isolate else _in_process(command)
+    if code != 0:
+        raise AblationError(f"{what} failed (exit {code}): {' '.join(command)}")
+
+
+def _in_process(command: list[str]) -> int:
+    """The exit status of a ``metis-eval`` command line run in this process, as the CLI would run it."""
+    import click
+
+    from metis_eval.cli.main import app
+
+    try:
+        code = app(command[3:], prog_name="metis-eval", standalone_mode=False)
+    except click.ClickException as err:  # a usage error: shown as the CLI shows it
+        err.show()
+        return err.exit_code
+    return code if isinstance(code, int) else 0
 
 
 def train_command(ablation: Ablation, variant: Variant) -> list[str]:
@@ -132,7 +147,7 @@ def train_variants(ablation: Ablation, echo: Echo) -> None:
             echo(f"trained: {variant.name} ({ablation.checkpoint_dir(variant)})")
             continue
         echo(f"training {variant.name}: {shown(train_command(ablation, variant))}")
-        _call(train_command(ablation, variant), f"training {variant.name!r}")
+        _call(train_command(ablation, variant), f"training {variant.name!r}", ablation.train.isolate)
         finished(ablation, variant)  # the new checkpoint must match what was asked
 
 

@@ -82,6 +82,20 @@ def _spawn(world: int, tmp: Path, name: str, options: TrainOptions, resume: bool
     return load_checkpoint(out).model.state_dict(), logs
 
 
+def _single(tmp: Path, options: TrainOptions) -> dict:
+    """The one-process reference, trained in this process (one rank joins no process group); its MoT state.
+
+    With the ranks' thread count: a spawned rank would pay seconds of imports to run the same code.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train(_data(), CONFIG, options, tmp / "single")
+    finally:
+        torch.set_num_threads(threads)
+    return load_checkpoint(tmp / "single").model.state_dict()
+
+
 def _max_diff(a: dict, b: dict) -> float:
     return max((a[k] - b[k]).abs().max().item() for k in a)
 
@@ -90,13 +104,13 @@ def _max_diff(a: dict, b: dict) -> float:
 def runs(tmp_path_factory):
     """The same global batch of 8: one process with batch 8, two DDP processes with batch 4 each."""
     tmp = tmp_path_factory.mktemp("ddp")
-    single = _spawn(1, tmp, "single", dataclasses.replace(OPTIONS, batch_size=8))
+    single = _single(tmp, dataclasses.replace(OPTIONS, batch_size=8))
     ddp = _spawn(2, tmp, "ddp", OPTIONS)
     return single, ddp
 
 
 def test_ddp_on_two_processes_matches_one_process_with_the_same_global_batch(runs):
-    (single, _), (ddp, logs) = runs
+    single, (ddp, logs) = runs
     diff = _max_diff(single, ddp)
     assert 0 <= diff < TOLERANCE, diff
     meta = logs[0]["metadata"]
@@ -112,7 +126,7 @@ def test_only_rank_0_writes_the_state_and_the_checkpoint(runs):
 
 
 def test_fsdp_with_activation_checkpointing_matches_and_resumes_bit_exactly(runs, tmp_path):
-    (single, _), _ = runs
+    single, _ = runs
     options = dataclasses.replace(OPTIONS, sharding="fsdp", activation_checkpointing="on")
     fsdp, logs = _spawn(2, tmp_path, "fsdp", options)
     assert _max_diff(single, fsdp) < TOLERANCE

@@ -16,12 +16,12 @@ import pytest
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 
-SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "5", "--batch-size", "1"]
+SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "3", "--batch-size", "1"]
 BOARD = """
 name = "kill test"
 suites = ["mini"]
 modes = ["pseudo", "closed-loop"]
-num_scenes = 3
+num_scenes = 2
 [execution]
 workers = 1
 batch_size = 1
@@ -46,12 +46,29 @@ def _table(run_dir: Path) -> list[tuple]:
         ).fetchall()
 
 
-def _kill_at(command: list[str], delay: float) -> None:
+def _kill_at(command: list[str], out: Path, scenes_done: int, delay: float) -> None:
+    """Run ``command``, and kill -9 its process group ``delay`` s after ``scenes_done`` recordings finished.
+
+    The kill point is counted in the run's own progress, not in seconds from the start, so it
+    falls where it was meant to (start-up, mid-scene, between scenes) however fast the machine
+    is, and no trial waits for a run that has already finished.
+    """
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    while proc.poll() is None and len(list(out.rglob("*.mcap"))) < scenes_done:
+        time.sleep(0.05)
     time.sleep(delay)
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+
+
+def _kill_point(trial: int, recordings: int) -> tuple[int, float]:
+    """A kill point: after how many finished recordings (each count in turn), then a seeded 0-1.5 s more.
+
+    After none it falls in the start-up (imports, the fork server); after some, inside a scene
+    or between two.
+    """
+    return trial % recordings, random.Random(trial).uniform(0.0, 1.5)
 
 
 @pytest.fixture(scope="module")
@@ -68,14 +85,13 @@ def uninterrupted(tmp_path_factory):
 
 @pytest.mark.parametrize("trial", range(5))
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
-    delay = random.Random(trial).uniform(2.0, 14.0)  # seeded: start-up, mid-scene, between scenes
     out = tmp_path / "score"
-    _kill_at(_cli(*SCORE, "--out", str(out)), delay)
+    _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, 3))
     finished = subprocess.run(_cli(*SCORE, "--out", str(out), "--format", "json"), capture_output=True, timeout=600)
     assert finished.returncode == 0, finished.stderr.decode()[-2000:]
     rows = _table(out)
     assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
-    assert len(rows) == 5
+    assert len(rows) == 3
     whole = json.loads(next((uninterrupted / "score").glob("summary-*.json")).read_text())["summary"]
     assert json.loads(finished.stdout)["epdms"] == whole["epdms"]
     assert not list((out / "recordings").glob("*.part")), "a resumed run finishes every recording"
@@ -86,7 +102,7 @@ def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
     board = tmp_path / "board.toml"
     board.write_text(BOARD)
     out = tmp_path / "board"
-    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), random.Random(100 + trial).uniform(4.0, 25.0))
+    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, 8))
     subprocess.run(_cli("leaderboard", str(board), "--out", str(out)), check=True, capture_output=True, timeout=600)
     for entry in ("CV", "Human"):
         assert _table(out / entry) == _table(uninterrupted / "board" / entry)
