@@ -33,8 +33,8 @@ $(STAMP): $(BASE_STAMP)
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 
-# The main job, about 2 min 25 s on 2 cores after the install (docs/benchmarks.md), its first
-# table after about 70 s: the shipped Metis checkpoint, constant velocity and PDM-Closed in closed
+# The main job, about 40 s on 2 cores after the install (docs/benchmarks.md), its first
+# table after about 15 s: the shipped Metis checkpoint, constant velocity and PDM-Closed in closed
 # loop on 4 mini scenes (markdown on stdout, HTML report, an MCAP recording per scene), one Metis
 # scene re-scored from its recording and drawn, then urban navigation: the walking Metis and two
 # walking baselines on 5 citywalk-mini walks (on the CARLA towns; CityWalker's open loop and
