@@ -216,3 +216,12 @@ def test_ablation_cli_refuses_a_bad_config_in_one_line(tmp_path):
     result = CliRunner().invoke(app, ["ablation", str(path), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "variants[0].mask: expected one of" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "o").exists()
+
+
+def test_a_training_run_in_process_fails_as_its_process_would(tmp_path):
+    from metis_eval.ablation.run import _call, _cli
+
+    command = _cli("train", "--suite", "mini", "--image-size", "100", "--out", str(tmp_path / "c"))
+    with pytest.raises(AblationError, match=r"training 'x' failed \(exit 2\)"):
+        _call(command, "training 'x'", isolate=False)
+    assert not (tmp_path / "c").exists()  # refused before any data was built, as in its own process
