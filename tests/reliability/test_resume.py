@@ -56,7 +56,8 @@ def _kill_at(command: list[str], out: Path, scenes_done: int, delay: float) -> N
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     while proc.poll() is None and len(list(out.rglob("*.mcap"))) < scenes_done:
         time.sleep(0.05)
-    time.sleep(delay)
+    if proc.poll() is None:
+        time.sleep(delay)
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()

@@ -81,7 +81,9 @@ def root(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("real")
     for suite, (fmt, folder, extra) in IMPORTS.items():
         args = ["scenarios", "import", str(REAL / folder), "--format", fmt, "--suite", suite, "--out", str(out)]
-        result = CliRunner().invoke(app, [*args, *extra, "--workers", "2"])
+        # One worker: the import is the same whatever the workers (test_import_suite.py), and a
+        # second one, under make test's two busy cores, cost 16 s more CPU for no shorter wall time.
+        result = CliRunner().invoke(app, [*args, *extra, "--workers", "1"])
         assert result.exit_code == 0, result.output
     return out
 
