@@ -39,7 +39,7 @@ def test_the_shipped_config_is_the_papers_seven_runs_one_factor_each():
     quick = load_ablation(CONFIG, quick=True)
     assert quick.train.suite == "mini" and quick.score.suites == ("mini",) and quick.out == Path("runs/ablation-quick")
     assert quick.cache_dir() == quick.out / "training-data"  # a quick run never writes into the repository's cache
-    assert ablation.train.isolate and not quick.train.isolate  # the quick run trains in its own process
+    assert ablation.train.isolate and not quick.train.isolate  # the quick run trains in the calling process
 
 
 def test_the_train_command_carries_the_budget_and_the_variant():

@@ -83,9 +83,10 @@ def _spawn(world: int, tmp: Path, name: str, options: TrainOptions, resume: bool
 
 
 def _single(tmp: Path, options: TrainOptions) -> dict:
-    """The one-process reference, trained in this process (one rank joins no process group); its MoT state.
+    """The one-process reference, trained in this process at the ranks' thread count; its MoT state.
 
-    With the ranks' thread count: a spawned rank would pay seconds of imports to run the same code.
+    One rank joins no process group, so a spawned process would run the same code after seconds
+    of imports.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
