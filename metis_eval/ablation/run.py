@@ -33,9 +33,14 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "metis_eval", *args]
 
 
+def _args(command: list[str]) -> list[str]:
+    """The ``metis-eval`` arguments of a :func:`_cli` command line (what follows ``python -m metis_eval``)."""
+    return command[3:]
+
+
 def shown(command: list[str]) -> str:
     """A command as a user would type it (``metis-eval ...``, not ``python -m metis_eval ...``)."""
-    return shlex.join(["metis-eval", *command[3:]])
+    return shlex.join(["metis-eval", *_args(command)])
 
 
 def ensure_suite(suite: str, num_scenes: int | None, root: str | None, workers: int, echo: Echo) -> None:
@@ -68,7 +73,7 @@ def _in_process(command: list[str]) -> int:
     from metis_eval.cli.main import app
 
     try:
-        code = app(command[3:], prog_name="metis-eval", standalone_mode=False)
+        code = app(_args(command), prog_name="metis-eval", standalone_mode=False)
     except click.ClickException as err:  # a usage error: shown as the CLI shows it
         err.show()
         return err.exit_code
@@ -146,8 +151,9 @@ def train_variants(ablation: Ablation, echo: Echo) -> None:
         if finished(ablation, variant):
             echo(f"trained: {variant.name} ({ablation.checkpoint_dir(variant)})")
             continue
-        echo(f"training {variant.name}: {shown(train_command(ablation, variant))}")
-        _call(train_command(ablation, variant), f"training {variant.name!r}", ablation.train.isolate)
+        command = train_command(ablation, variant)
+        echo(f"training {variant.name}: {shown(command)}")
+        _call(command, f"training {variant.name!r}", ablation.train.isolate)
         finished(ablation, variant)  # the new checkpoint must match what was asked
 
 
