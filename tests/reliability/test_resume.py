@@ -16,7 +16,9 @@ import pytest
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 
-SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", "3", "--batch-size", "1"]
+SCENES = 3  # the score run's scenes, one recording each
+SCORE = ["score", "--agent", "constant_velocity", "--suite", "mini", "--num-scenes", str(SCENES), "--batch-size", "1"]
+BOARD_RECORDINGS = 8  # the leaderboard's: 2 entries x 2 modes x 2 scenes
 BOARD = """
 name = "kill test"
 suites = ["mini"]
@@ -87,12 +89,12 @@ def uninterrupted(tmp_path_factory):
 @pytest.mark.parametrize("trial", range(5))
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
     out = tmp_path / "score"
-    _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, 3))
+    _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
     finished = subprocess.run(_cli(*SCORE, "--out", str(out), "--format", "json"), capture_output=True, timeout=600)
     assert finished.returncode == 0, finished.stderr.decode()[-2000:]
     rows = _table(out)
     assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
-    assert len(rows) == 3
+    assert len(rows) == SCENES
     whole = json.loads(next((uninterrupted / "score").glob("summary-*.json")).read_text())["summary"]
     assert json.loads(finished.stdout)["epdms"] == whole["epdms"]
     assert not list((out / "recordings").glob("*.part")), "a resumed run finishes every recording"
@@ -103,7 +105,7 @@ def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
     board = tmp_path / "board.toml"
     board.write_text(BOARD)
     out = tmp_path / "board"
-    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, 8))
+    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, BOARD_RECORDINGS))
     subprocess.run(_cli("leaderboard", str(board), "--out", str(out)), check=True, capture_output=True, timeout=600)
     for entry in ("CV", "Human"):
         assert _table(out / entry) == _table(uninterrupted / "board" / entry)
