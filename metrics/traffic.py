@@ -10,7 +10,8 @@
 Reactive policies see the simulated ego; their frame 0 is the log, unfiltered, as in NAVSIM.
 They are imported on first use: they import highway-env (with matplotlib and pandas, 1-3 s),
 which a process that never runs reactive traffic (a run's driver, a report, a replay) should
-not pay; a run's workers preload it (:data:`metis_eval.runs.pool.PRELOAD`).
+not pay; the fork server of a run that uses them imports them once for its workers
+(:func:`metis_eval.runs.pool.preload`).
 """
 
 from __future__ import annotations

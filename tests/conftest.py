@@ -88,3 +88,21 @@ def _private_reference_cache(tmp_path_factory):
     cache = root / "reference-cache"
     cache.mkdir(exist_ok=True)
     os.environ["METIS_EVAL_CACHE"] = str(cache)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _fork_server(_private_reference_cache):
+    """Under ``make test`` (xdist), each worker's fork server starts preloaded for every kind of run.
+
+    A process's first run starts its fork server with what that run's workers use
+    (:func:`metis_eval.runs.pool.preload`), and the server serves every later run: were a
+    worker's first run a walk, each later drive's workers would import scipy.signal and
+    highway-env themselves (seconds each on 2 cores). A single test file run without xdist
+    starts its server as a user's process does.
+    """
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    from metis_eval.runs import ScoreConfig
+    from metis_eval.runs.pool import start_server
+
+    start_server([ScoreConfig(agent="constant_velocity", suite="mini", mode="closed-loop", traffic="navsim-idm")])

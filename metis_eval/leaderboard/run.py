@@ -90,6 +90,10 @@ def run_leaderboard(
         (cells as JSON data, report paths).
     """
     check_tasks(board)
+    if board.execution.backend == "local" and board.execution.isolate:
+        from metis_eval.runs.pool import start_server
+
+        start_server(config for *_, config in board.cells())  # one fork server, preloaded for every cell
     cells = []
     for entry, suite, mode, config in board.cells():
         label = f"{entry.name} / {suite} / {mode}"

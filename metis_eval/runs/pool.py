@@ -1,10 +1,11 @@
 """Worker processes: the local backend's pool, and what each Ray actor hosts.
 
 Workers are forked from one server process per supervisor (multiprocessing's ``forkserver``),
-which imported the worker's modules once when it started (:data:`PRELOAD`, and torch if the
-supervisor had imported it): a worker then starts in milliseconds rather than importing numpy,
-scipy, highway-env and torch afresh (seconds per worker on 2 cores), which a leaderboard's cells
-or a test session would otherwise pay once per worker. The server is forked, never the
+which imported the worker's modules once when it started (:func:`preload`: what the run's
+task, mode and traffic use, and torch if the supervisor had imported it): a worker then starts
+in milliseconds rather than importing numpy, scipy, highway-env and torch afresh (seconds per
+worker on 2 cores), which a leaderboard's cells or a test session would otherwise pay once per
+worker. The server is forked, never the
 supervisor: it has run no thread (no OpenMP or BLAS pool), which is what makes a fork after
 torch unsafe. It starts with BLAS pinned to one thread (:data:`SERVER_ENV`): numpy's BLAS reads
 its thread count once, at import; torch's threads are set per worker. Each worker takes the
@@ -58,7 +59,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
@@ -93,28 +94,50 @@ AGENT_LOG = "agents.log"
 TAIL_LINES = 20  # what a supervisor keeps of each worker's output, to name why it died
 GPU_DEVICES = ("auto", "cuda")  # agent ``device`` values that place workers on GPUs
 NVIDIA_SMI_TIMEOUT_S = 10.0
-# What a worker needs that the driver does not import (scipy.signal for comfort, highway-env
-# for reactive traffic: both imported on first use elsewhere), imported once by the fork server.
-PRELOAD = (
-    "metis_eval.runs.pool",
-    "metrics.scoring",
-    "metrics.pdm.planner",
-    "scenarios.reactive",
-    "scenarios.navsim_idm",
-    "scipy.signal",
-)
 SERVER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def worker_context() -> multiprocessing.context.BaseContext:
-    """The forkserver context, its server started (once per process) with :data:`PRELOAD` imported."""
+def preload(configs: Iterable[ScoreConfig]) -> list[str]:
+    """What the workers of runs with these configs import that the driver does not, for the fork server.
+
+    Only what the runs use: scipy.signal (comfort's filter) for driving, highway-env (through
+    the reactive drivers) where traffic reacts, which a closed-loop drive's second stage always
+    does, NAVSIM's IDM for its traffic; a walk needs neither (together 2-3 s of a 2-core
+    machine's CPU at every run's start). torch where the driver has imported it. A module left
+    out costs time, never correctness: each worker imports it on first use.
+    """
+    modules = ["metis_eval.runs.pool"]
+    for config in configs:
+        if config.task != "drive":
+            continue
+        modules += ["metrics.scoring", "metrics.pdm.planner", "scipy.signal"]
+        if config.mode == "closed-loop" or config.traffic != "log":
+            modules.append("scenarios.reactive")
+        if config.traffic == "navsim-idm":
+            modules.append("scenarios.navsim_idm")
+    if "torch" in sys.modules:
+        modules.append("torch")
+    return list(dict.fromkeys(modules))
+
+
+def worker_context(configs: Iterable[ScoreConfig] = ()) -> multiprocessing.context.BaseContext:
+    """The forkserver context, its server started (once per process) with :func:`preload` of ``configs`` imported.
+
+    The server this process starts first serves every later run of the process, whatever it
+    preloaded: a leaderboard starts it for all its cells at once (:func:`start_server`).
+    """
     from multiprocessing import forkserver
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([*PRELOAD, *(["torch"] if "torch" in sys.modules else [])])
+    ctx.set_forkserver_preload(preload(configs))
     with environment(SERVER_ENV):  # the server's environment is this process's at its start
         forkserver.ensure_running()
     return ctx
+
+
+def start_server(configs: Iterable[ScoreConfig]) -> None:
+    """Start this process's fork server for runs of ``configs`` (a no-op once it runs)."""
+    worker_context(configs)
 
 
 def assign_gpus(num_workers: int, visible: Sequence[str]) -> list[str | None]:
@@ -435,7 +458,7 @@ class Pool:
         num_workers: int,
         gpus: Sequence[str | None] | None = None,
     ) -> None:
-        self.ctx = worker_context()
+        self.ctx = worker_context([config])
         self.config, self.threads, self.run_dir = config, threads, str(run_dir)
         self.gpus = list(gpus) if gpus is not None else [None] * num_workers
         if len(self.gpus) < num_workers:

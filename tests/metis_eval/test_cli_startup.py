@@ -28,6 +28,12 @@ from agents.source_signature import read_factory
 
 HEAVY = ("torch", "highway_env", "scipy", "ray", "gymnasium", "numpy")
 NOT_FOR_AGENTS = ("torch", "highway_env", "scipy", "ray", "gymnasium")
+RUNS = (  # (agent, suite, mode, traffic): a walk, then drives that each need one heavy module more
+    ("straight_to_target", "citywalk-mini", "closed-loop", None),
+    ("constant_velocity", "mini", "pseudo", "log"),
+    ("constant_velocity", "mini", "closed-loop", "log"),
+    ("constant_velocity", "mini", "pseudo", "navsim-idm"),
+)
 
 # Runs the CLI in a fresh interpreter and prints which of the given modules it imported.
 RUN_AND_LIST = """
@@ -268,22 +274,44 @@ def test_a_module_that_cannot_be_found_is_left_to_the_import():
     assert read_factory("no_such_package.agent", "Agent") is None
 
 
-def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_workers_preload_them():
-    """What a ``score`` or ``leaderboard`` driver imports: its workers' heavy modules stay theirs.
+def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_workers_preload_what_they_use(tmp_path):
+    """What a ``score`` or ``leaderboard`` driver imports, and what the fork server imports for its workers.
 
     scipy.signal (comfort's filter) and highway-env (reactive traffic) are imported where they
-    are used; the fork server imports them once for every worker it forks.
+    are used, never by the driver. The fork server preloads what a run's workers import beyond
+    the driver (:func:`metis_eval.runs.pool.preload`), and nothing heavy they do not: each run
+    below (lightest first, in one process, in-process so its imports are this process's) may
+    import only what its preload names, and its preload only what the runs so far imported.
     """
     code = textwrap.dedent(
-        """
+        f"""
         import json, sys
         import metis_eval.cli.score_cmd, metis_eval.runs.execute, metis_eval.leaderboard.run, metis_eval.report
-        from metis_eval.runs.pool import PRELOAD
-        print(json.dumps([sorted(m for m in ("scipy.signal", "highway_env", "torch") if m in sys.modules), PRELOAD]))
+        driver = sorted(m for m in ("scipy.signal", "highway_env", "torch") if m in sys.modules)
+        from metis_eval.runs import Execution, ScoreConfig, run
+        from metis_eval.runs.pool import preload
+        NEEDS = {{  # a module a run imported -> what its preload must name for it
+            "scipy.signal": "scipy.signal",
+            "highway_env": "scenarios.reactive",
+            "scenarios.navsim_idm": "scenarios.navsim_idm",
+        }}
+        runs = []
+        for i, (agent, suite, mode, traffic) in enumerate({RUNS!r}):
+            config = ScoreConfig(agent=agent, suite=suite, mode=mode, traffic=traffic, num_scenes=1, record=False)
+            before = set(sys.modules)
+            run(config, Execution(isolate=False), {str(tmp_path)!r} + f"/{{i}}")
+            used = sorted(NEEDS[m] for m in NEEDS if m in sys.modules and m not in before)
+            so_far = sorted(NEEDS[m] for m in NEEDS if m in sys.modules)
+            runs.append([suite, mode, traffic, used, so_far, preload([config])])
+        print(json.dumps([driver, runs]))
         """
     )
     proc = _python(code)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    imported, preload = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert imported == []
-    assert "scipy.signal" in preload and "scenarios.reactive" in preload and "scenarios.navsim_idm" in preload
+    driver, runs = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert driver == []
+    for suite, mode, traffic, used, so_far, preloaded in runs:
+        heavy = [m for m in preloaded if m in ("scipy.signal", "scenarios.reactive", "scenarios.navsim_idm")]
+        assert set(used) <= set(preloaded), (suite, mode, traffic, used, preloaded)
+        assert set(heavy) <= set(so_far), (suite, mode, traffic, heavy, so_far)
+    assert [r[3] for r in runs] == [[], ["scipy.signal"], ["scenarios.reactive"], ["scenarios.navsim_idm"]]

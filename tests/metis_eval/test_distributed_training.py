@@ -1,7 +1,10 @@
 """Metis training at scale, on the CPU: DDP and FSDP over gloo, gradient accumulation, rank-0 writes.
 
-Real processes in a real process group (``torch.multiprocessing.spawn``, the ``RANK`` /
-``WORLD_SIZE`` / ``LOCAL_RANK`` / ``MASTER_*`` variables torchrun sets). The tolerance: a run
+Real processes in a real process group (``torch.multiprocessing.start_processes``, the ``RANK`` /
+``WORLD_SIZE`` / ``LOCAL_RANK`` / ``MASTER_*`` variables torchrun sets), each rank a fresh
+process forked from the runs' fork server (:func:`metis_eval.runs.pool.worker_context`, torch
+already imported there) rather than spawned: a spawned rank spends about 4 s of a 2-core
+machine importing torch before it trains 3 steps. The tolerance: a run
 with the same global batch on 1 or 2 processes, or in 1 or 2 micro-batches, trains on the same
 samples with the same noise, but its gradient is a mean summed in a different order (an
 all-reduce of two halves, or two accumulated halves), so float32 results differ by rounding:
@@ -27,6 +30,7 @@ from agents.metis.config import preset
 from agents.metis.distributed import DistEnv, resolve_sharding, training_memory_bytes
 from agents.metis.model import MetisModel, count_parameters
 from agents.metis.train import TrainingData, TrainOptions, check_batch, train
+from metis_eval.runs.pool import worker_context
 
 pytestmark = pytest.mark.slow
 
@@ -72,11 +76,12 @@ def _free_port() -> int:
 
 
 def _spawn(world: int, tmp: Path, name: str, options: TrainOptions, resume: bool = False) -> tuple[dict, list[dict]]:
-    """Train on ``world`` spawned processes; (the saved MoT state, each rank's log)."""
+    """Train on ``world`` new processes; (the saved MoT state, each rank's log)."""
     out, log = tmp / name, tmp / f"{name}-log"
     log.mkdir(parents=True, exist_ok=True)
     args = (world, _free_port(), str(out), str(log), dataclasses.asdict(options), resume)
-    mp.spawn(_worker, args=args, nprocs=world, join=True)
+    worker_context()  # the fork server, started with torch imported (see the module docstring)
+    mp.start_processes(_worker, args=args, nprocs=world, join=True, start_method="forkserver")
     suffix = "-resumed" if resume else ""
     logs = [json.loads((log / f"rank-{r}{suffix}.json").read_text()) for r in range(world)]
     return load_checkpoint(out).model.state_dict(), logs
