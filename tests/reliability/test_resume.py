@@ -1,4 +1,10 @@
-"""kill -9 at seeded random points and resume: the same scores as an uninterrupted run."""
+"""kill -9 at seeded random points and resume: the same scores as an uninterrupted run.
+
+The killed run is a real ``metis-eval`` process (and its workers); the resumed run and the
+uninterrupted reference are the same command lines run by the CLI in the test's own process,
+which reads the killed run's directory as a second process would (a CLI process is about 4 s
+of a 2-core machine's CPU before its first scene).
+"""
 
 from __future__ import annotations
 
@@ -40,6 +46,17 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "metis_eval", *args]
 
 
+def _in_process(*args: str):
+    """The CLI with ``args``, run here; its result, after checking it exited 0."""
+    from typer.testing import CliRunner
+
+    from metis_eval.cli.main import app
+
+    result = CliRunner().invoke(app, list(args))
+    assert result.exit_code == 0, result.output[-2000:]
+    return result
+
+
 def _table(run_dir: Path) -> list[tuple]:
     with sqlite3.connect(run_dir / "results.sqlite") as db:
         return db.execute(
@@ -77,12 +94,10 @@ def _kill_point(trial: int, recordings: int) -> tuple[int, float]:
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("whole")
-    subprocess.run(_cli(*SCORE, "--out", str(out / "score")), check=True, capture_output=True, timeout=600)
+    _in_process(*SCORE, "--out", str(out / "score"))
     board = out / "board.toml"
     board.write_text(BOARD)
-    subprocess.run(
-        _cli("leaderboard", str(board), "--out", str(out / "board")), check=True, capture_output=True, timeout=600
-    )
+    _in_process("leaderboard", str(board), "--out", str(out / "board"))
     return out
 
 
@@ -90,8 +105,7 @@ def uninterrupted(tmp_path_factory):
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
     out = tmp_path / "score"
     _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
-    finished = subprocess.run(_cli(*SCORE, "--out", str(out), "--format", "json"), capture_output=True, timeout=600)
-    assert finished.returncode == 0, finished.stderr.decode()[-2000:]
+    finished = _in_process(*SCORE, "--out", str(out), "--format", "json")
     rows = _table(out)
     assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
     assert len(rows) == SCENES
@@ -106,7 +120,7 @@ def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
     board.write_text(BOARD)
     out = tmp_path / "board"
     _kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, BOARD_RECORDINGS))
-    subprocess.run(_cli("leaderboard", str(board), "--out", str(out)), check=True, capture_output=True, timeout=600)
+    _in_process("leaderboard", str(board), "--out", str(out))
     for entry in ("CV", "Human"):
         assert _table(out / entry) == _table(uninterrupted / "board" / entry)
     assert (out / "leaderboard.md").read_text() == (uninterrupted / "board" / "leaderboard.md").read_text()
