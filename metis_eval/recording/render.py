@@ -150,7 +150,7 @@ def _animate(canvas: Canvas, recording: Recording, frames, images, radius: float
                 progress(i + 1, len(frames))
 
     if out.suffix == ".gif":
-        gif = GifFrames(canvas.fig)
+        gif = GifFrames(canvas)
         each_frame(gif.grab)
         gif.save(out, fps)
         return
@@ -165,22 +165,43 @@ class GifFrames:
     Pillow gives each frame its own median-cut palette, which drops colours few pixels have: on
     some frames a pedestrian, and its legend swatch, came out in the ego's yellow. The adaptive
     part is taken from a sample of all frames, so the camera inset keeps its colours too.
+
+    Only the three panels are drawn for each frame, over the rest of the figure (the legend,
+    the background) drawn once: the panels do not overlap the legend or one another, so a frame
+    is the one a whole redraw gives, at about half the cost (the legend's text was a third of it).
     """
 
     SAMPLE = 8
 
-    def __init__(self, fig) -> None:
-        self.fig = fig
+    def __init__(self, canvas: Canvas) -> None:
+        self.canvas = canvas
         self.frames: list = []
+        self.background = None
+
+    def _panels(self) -> tuple:
+        return self.canvas.ax, self.canvas.inset, self.canvas.text
+
+    def _draw_background(self) -> None:
+        fig = self.canvas.fig
+        for panel in self._panels():
+            panel.set_visible(False)
+        fig.canvas.draw()
+        self.background = fig.canvas.copy_from_bbox(fig.bbox)
+        for panel in self._panels():
+            panel.set_visible(True)
 
     def grab(self) -> None:
         """Add the figure as it is drawn now."""
         from PIL import Image
 
-        buffer = io.BytesIO()
-        self.fig.savefig(buffer, format="rgba", dpi=DPI)
-        size = (round(self.fig.get_figwidth() * DPI), round(self.fig.get_figheight() * DPI))
-        self.frames.append(Image.frombuffer("RGBA", size, buffer.getbuffer(), "raw", "RGBA", 0, 1).convert("RGB"))
+        fig = self.canvas.fig
+        if self.background is None:
+            self._draw_background()
+        fig.canvas.restore_region(self.background)
+        for panel in self._panels():
+            fig.draw_artist(panel)
+        size = fig.canvas.get_width_height()
+        self.frames.append(Image.frombuffer("RGBA", size, fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB"))
 
     def save(self, out: Path, fps: int) -> None:
         """Write the frames as a looping GIF."""
@@ -230,6 +251,8 @@ def new_canvas(recording: Recording) -> Canvas:
     ax.plot(route[:, 0], route[:, 1], color=ROUTE_COLOR, lw=1.2, alpha=0.5, zorder=2)
     ax.set_aspect("equal", adjustable="box")
     ax.set_xticks([]), ax.set_yticks([])
+    inset.axis("off")
+    text.axis("off")
     _legend(fig, recording)
     return Canvas(fig, ax, inset, text)
 
@@ -326,10 +349,15 @@ def _boxes(ax, tracks, agents: Tracks) -> None:
 
 
 def _inset(inset, images, step: int) -> None:
-    inset.clear()
-    inset.axis("off")
+    """The latest camera frame at ``step``; its image is updated in place after the first (a clear costs more)."""
     shown = [img for ns, img in images if ns <= step * round(SIM_DT * 1e9)]
-    if shown:
+    if not shown:
+        for image in list(inset.images):
+            image.remove()
+        inset.set_title("")
+    elif inset.images:
+        inset.images[0].set_data(shown[-1])
+    else:
         inset.imshow(shown[-1])
         inset.set_title("front camera", fontsize=8)
 
@@ -354,6 +382,9 @@ def score_lines(recording: Recording, tick: Tick) -> list[str]:
 
 
 def _scores(text, recording: Recording, tick: Tick) -> None:
-    text.clear()
-    text.axis("off")
-    text.text(0.02, 0.98, "\n".join(score_lines(recording, tick)), va="top", family="monospace", fontsize=7)
+    """The score panel, its text updated in place after the first."""
+    lines = "\n".join(score_lines(recording, tick))
+    if text.texts:
+        text.texts[0].set_text(lines)
+    else:
+        text.text(0.02, 0.98, lines, va="top", family="monospace", fontsize=7)

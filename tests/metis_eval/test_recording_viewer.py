@@ -172,17 +172,22 @@ class Captured:
 
 @pytest.fixture
 def captured(monkeypatch) -> Captured:
-    """Capture every frame as it is saved: a PNG directly, a GIF frame through its writer's ``grab_frame``."""
+    """Capture every frame as it is saved: a PNG through ``savefig``, a GIF frame through ``GifFrames.grab``."""
     from matplotlib.figure import Figure
 
     capture = Captured()
-    savefig = Figure.savefig
+    savefig, grab = Figure.savefig, render_module.GifFrames.grab
 
     def save(self, *args, **kwargs):
         capture.grab(self)
         return savefig(self, *args, **kwargs)
 
+    def grab_frame(self):
+        capture.grab(self.canvas.fig)
+        return grab(self)
+
     monkeypatch.setattr(Figure, "savefig", save)
+    monkeypatch.setattr(render_module.GifFrames, "grab", grab_frame)
     return capture
 
 
