@@ -118,7 +118,9 @@ def _row_values(result):
 
 
 def test_local_and_ray_backends_give_identical_rows(tmp_path, shared_ray):
-    config = ScoreConfig(agent="pdm_closed", suite="mini", num_scenes=3, traffic="reactive")
+    # Constant velocity: the backends' rows, summary and config hash are the point here; the
+    # planners' rows on Ray are compared bit for bit in tests/reliability/test_determinism.py.
+    config = ScoreConfig(agent="constant_velocity", suite="mini", num_scenes=3, traffic="reactive")
     local = run(config, Execution(workers=2, batch_size=2), tmp_path / "local")
     ray_run = run(config, Execution(workers=2, batch_size=2, backend="ray"), tmp_path / "ray")
     assert local.config_hash == ray_run.config_hash
