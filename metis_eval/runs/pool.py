@@ -5,12 +5,12 @@ which imported the worker's modules once when it started (:func:`preload`: what 
 task, mode and traffic use, and torch if the supervisor had imported it): a worker then starts
 in milliseconds rather than importing numpy, scipy, highway-env and torch afresh (seconds per
 worker on 2 cores), which a leaderboard's cells or a test session would otherwise pay once per
-worker. The server is forked, never the
-supervisor: it has run no thread (no OpenMP or BLAS pool), which is what makes a fork after
-torch unsafe. It starts with BLAS pinned to one thread (:data:`SERVER_ENV`): numpy's BLAS reads
-its thread count once, at import; torch's threads are set per worker. Each worker takes the
-supervisor's environment as it was when the worker started (the server's is that of its own
-start), and, as spawned processes do, its ``sys.path`` and working directory.
+worker. The server is forked, never the supervisor: it has run no thread (no OpenMP or BLAS
+pool), which is what makes a fork after torch unsafe. It starts with BLAS pinned to one thread
+(:data:`SERVER_ENV`): numpy's BLAS reads its thread count once, at import; torch's threads are
+set per worker. Each worker takes the supervisor's environment as it was when the worker
+started (the server's is that of its own start), and, as spawned processes do, its
+``sys.path`` and working directory.
 
 Each worker has three channels to whoever supervises it:
 
