@@ -138,8 +138,9 @@ def uninterrupted(tmp_path_factory):
 
 
 def test_kill_9_of_a_walking_run_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted):
-    # Seeded; the driving resume tests vary where the kill lands, this one asks that walks resume too.
-    delay = random.Random(200).uniform(4.0, 14.0)
+    # Killed inside the run, counted in its own progress (after two finished walks, then a seeded
+    # 0-0.5 s; a walk takes longer): a kill after a fixed 4.5 s came after the whole run on an
+    # idle machine (3.8 s), and then there was nothing to resume.
     out = tmp_path / "walks"
     proc = subprocess.Popen(
         _cli(*SCORE, "--out", str(out), "--agent", "straight_to_target", "--mode", "closed-loop"),
@@ -147,10 +148,13 @@ def test_kill_9_of_a_walking_run_then_resume_matches_an_uninterrupted_run(tmp_pa
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    time.sleep(delay)
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
+    while proc.poll() is None and len(list(out.glob("recordings/*.mcap"))) < 2:
+        time.sleep(0.05)
+    time.sleep(random.Random(200).uniform(0.0, 0.5))
+    assert proc.poll() is None, "the run ended before the kill"
+    os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    assert len(_table(out)) < 5, "the kill left no walk to resume"
     done = _walk(out, "--agent", "straight_to_target", "--mode", "closed-loop")
     assert done.returncode == 0, done.stderr.decode()[-2000:]
     assert _table(out) == _table(uninterrupted) and len(_table(out)) == 5  # nothing lost, nothing twice
