@@ -321,6 +321,7 @@ class AgentRegistry:
 
     def __init__(self) -> None:
         self._factories: dict[str, AgentFactory | str] = {}
+        self._paths: dict[str, str] = {}  # "module:attribute" as registered, kept once imported
         self._entry_points_loaded = False
 
     def register(self, name: str, factory: AgentFactory | str | None = None):
@@ -339,9 +340,15 @@ class AgentRegistry:
             if name in self._factories:
                 raise ValueError(f"agent {name!r} is already registered")
             self._factories[name] = fn
+            if isinstance(fn, str):
+                self._paths[name] = fn
             return fn
 
         return add(factory) if factory is not None else add
+
+    def path_of(self, spec: str) -> str | None:
+        """The ``"module:attribute"`` a name was registered as (imported or not); None if it was not."""
+        return self._paths.get(spec)
 
     def names(self) -> list[str]:
         """Registered names (entry points included)."""
@@ -500,6 +507,19 @@ def describe_agent(spec: str, imports: bool = True) -> AgentInfo:
     import agents.baselines  # noqa: F401 - registers the built-in agents
 
     return AGENTS.describe(spec, imports)
+
+
+def builtin_module(spec: str) -> str | None:
+    """The module of a built-in agent (``agents.baselines`` registers each by module path), not imported.
+
+    None for anything else (a file, a class registered at run time, an entry point): a run's
+    fork server imports a built-in agent's module for its workers (torch with Metis), never code
+    from outside this package.
+    """
+    import agents.baselines  # noqa: F401 - registers the built-in agents
+
+    path = AGENTS.path_of(spec)
+    return path.partition(":")[0] if path is not None and path.startswith("agents.") else None
 
 
 def _is_file_spec(spec: str) -> bool:

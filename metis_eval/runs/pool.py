@@ -103,11 +103,15 @@ def preload(configs: Iterable[ScoreConfig]) -> list[str]:
     Only what the runs use: scipy.signal (comfort's filter) for driving, highway-env (through
     the reactive drivers) where traffic reacts, which a closed-loop drive's second stage always
     does, NAVSIM's IDM for its traffic; a walk needs neither (together 2-3 s of a 2-core
-    machine's CPU at every run's start). torch where the driver has imported it. A module left
-    out costs time, never correctness: each worker imports it on first use.
+    machine's CPU at every run's start). A built-in agent's module (with Metis, torch), never
+    another agent's (:func:`agents.registry.builtin_module`); torch where the driver has imported
+    it. A module left out costs time, never correctness: each worker imports it on first use.
     """
+    from agents.registry import builtin_module
+
     modules = ["metis_eval.runs.pool"]
     for config in configs:
+        modules += filter(None, [builtin_module(config.agent)])
         if config.task != "drive":
             continue
         modules += ["metrics.scoring", "metrics.pdm.planner", "scipy.signal"]

@@ -19,6 +19,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import typer.main as typer_main
@@ -315,3 +316,14 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
         assert set(used) <= set(preloaded), (suite, mode, traffic, used, preloaded)
         assert set(heavy) <= set(so_far), (suite, mode, traffic, heavy, so_far)
     assert [r[3] for r in runs] == [[], ["scipy.signal"], ["scenarios.reactive"], ["scenarios.navsim_idm"]]
+
+
+def test_a_runs_fork_server_preloads_a_builtin_agents_module_and_no_other():
+    """Metis's workers fork with torch imported once per run; an agent file is imported only by its worker."""
+    from metis_eval.runs import ScoreConfig
+    from metis_eval.runs.pool import preload
+
+    faulty = str(Path(__file__).parents[1] / "fixtures" / "hostile_agents.py") + ":Loud"
+    assert "agents.metis.agent" in preload([ScoreConfig(agent="metis", suite="mini")])
+    assert "agents.metis.walker" in preload([ScoreConfig(agent="metis_walk", suite="citywalk-mini")])
+    assert not [m for m in preload([ScoreConfig(agent=faulty, suite="mini")]) if m.startswith("agents")]
