@@ -103,6 +103,6 @@ def _fork_server(_private_reference_cache):
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
     from metis_eval.runs import ScoreConfig
-    from metis_eval.runs.pool import start_server
+    from metis_eval.runs.pool import worker_context
 
-    start_server([ScoreConfig(agent="constant_velocity", suite="mini", mode="closed-loop", traffic="navsim-idm")])
+    worker_context([ScoreConfig(agent="constant_velocity", suite="mini", mode="closed-loop", traffic="navsim-idm")])

@@ -91,9 +91,9 @@ def run_leaderboard(
     """
     check_tasks(board)
     if board.execution.backend == "local" and board.execution.isolate:
-        from metis_eval.runs.pool import start_server
+        from metis_eval.runs.pool import worker_context
 
-        start_server(config for *_, config in board.cells())  # one fork server, preloaded for every cell
+        worker_context(config for *_, config in board.cells())  # one fork server, preloaded for every cell
     cells = []
     for entry, suite, mode, config in board.cells():
         label = f"{entry.name} / {suite} / {mode}"

@@ -128,7 +128,7 @@ def worker_context(configs: Iterable[ScoreConfig] = ()) -> multiprocessing.conte
     """The forkserver context, its server started (once per process) with :func:`preload` of ``configs`` imported.
 
     The server this process starts first serves every later run of the process, whatever it
-    preloaded: a leaderboard starts it for all its cells at once (:func:`start_server`).
+    preloaded: a leaderboard starts it for all its cells at once.
     """
     from multiprocessing import forkserver
 
@@ -137,11 +137,6 @@ def worker_context(configs: Iterable[ScoreConfig] = ()) -> multiprocessing.conte
     with environment(SERVER_ENV):  # the server's environment is this process's at its start
         forkserver.ensure_running()
     return ctx
-
-
-def start_server(configs: Iterable[ScoreConfig]) -> None:
-    """Start this process's fork server for runs of ``configs`` (a no-op once it runs)."""
-    worker_context(configs)
 
 
 def assign_gpus(num_workers: int, visible: Sequence[str]) -> list[str | None]:
