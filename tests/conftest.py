@@ -22,9 +22,7 @@ def pytest_collection_modifyitems(config, items):
     marked ``slow`` sit late alphabetically; longest first keeps both workers busy to the end.
     """
     for item in items:
-        if "shared_ray" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group("shared_ray"))  # one worker, so one Ray start
-        elif _shares_module_setup(item):
+        if _shares_module_setup(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
@@ -35,27 +33,6 @@ def _shares_module_setup(item) -> bool:
     if info is None:
         return False
     return any(d.scope in ("module", "package") for defs in info.name2fixturedefs.values() for d in defs)
-
-
-@pytest.fixture(scope="session")
-def shared_ray():
-    """One private Ray for the tests that run the Ray backend in this process, started once.
-
-    Started as a run starts it (``metis_eval.runs.ray_backend``: local-only, loopback, no
-    dashboard); a run that finds Ray up uses it and leaves it running, so the tests that compare
-    the Ray backend with the local one pay one Ray start (tens of seconds on 2 cores), not one
-    each. The tests of Ray's own start (privacy, the driver left as it was) run it in a process
-    of their own.
-    """
-    pytest.importorskip("ray")
-    import ray
-
-    from metis_eval.runs.ray_backend import _init
-
-    started = _init(None, 2)
-    yield
-    if started:
-        ray.shutdown()
 
 
 @pytest.fixture(scope="session")

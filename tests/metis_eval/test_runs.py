@@ -1,14 +1,13 @@
-"""Scoring runs: the CLI end to end, JSON keys, resume after a kill, local vs Ray, verify, leaderboards."""
+"""Scoring runs: the CLI end to end, JSON keys, failing agents, verify, leaderboards.
+
+Resuming after kill -9 is tests/reliability/test_resume.py; the local and Ray backends giving the
+same rows, summaries and config hashes is tests/reliability/test_determinism.py.
+"""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
 import sqlite3
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -68,64 +67,8 @@ def test_a_failing_agent_counts_as_zero_and_is_listed(tmp_path):
     assert bad["epdms"] <= clean["epdms"]
 
 
-def test_a_killed_run_resumes_to_the_uninterrupted_table(tmp_path):
-    args = [
-        "--agent",
-        "constant_velocity",
-        "--suite",
-        "mini",
-        "--num-scenes",
-        "6",
-        "--batch-size",
-        "1",
-        "--format",
-        "json",
-    ]
-    code, stdout, output = score(*args, "--out", str(tmp_path / "whole"))
-    assert code == 0, output
-    whole = json.loads(stdout)
-    resumed_dir = tmp_path / "resumed"
-    command = [sys.executable, "-m", "metis_eval", "score", *args, "--out", str(resumed_dir)]
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and _rows(resumed_dir) < 2:
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    done = _rows(resumed_dir)
-    assert 2 <= done < 6, done
-    code, stdout, output = score(*args, "--out", str(resumed_dir))
-    assert code == 0, output
-    resumed = json.loads(stdout)
-    assert resumed["resumed_scenes"] == done
-    for key in KEYS | {"stages", "by_type"}:
-        assert resumed[key] == whole[key], key
-
-
-def _rows(run_dir: Path) -> int:
-    path = run_dir / "results.sqlite"
-    if not path.exists():
-        return 0
-    try:
-        with sqlite3.connect(path, timeout=1) as db:
-            return db.execute("SELECT COUNT(*) FROM scenes").fetchone()[0]
-    except sqlite3.OperationalError:
-        return 0
-
-
 def _row_values(result):
     return [(r.scene_id, r.outcome, r.epdms, r.pdms, r.subscores, r.stages, r.digest()) for r in result.rows]
-
-
-def test_local_and_ray_backends_give_identical_rows(tmp_path, shared_ray):
-    # Constant velocity: the backends' rows, summary and config hash are the point here; the
-    # planners' rows on Ray are compared bit for bit in tests/reliability/test_determinism.py.
-    config = ScoreConfig(agent="constant_velocity", suite="mini", num_scenes=3, traffic="reactive")
-    local = run(config, Execution(workers=2, batch_size=2), tmp_path / "local")
-    ray_run = run(config, Execution(workers=2, batch_size=2, backend="ray"), tmp_path / "ray")
-    assert local.config_hash == ray_run.config_hash
-    assert _row_values(local) == _row_values(ray_run)
-    assert local.summary == ray_run.summary
 
 
 def test_verify_passes_a_clean_run_and_names_a_tampered_row(tmp_path):

@@ -1,4 +1,4 @@
-"""Identical scores and MCAP payloads whatever the workers, batch size or backend."""
+"""Identical scores, summaries and MCAP payloads whatever the workers, batch size or backend."""
 
 from __future__ import annotations
 
@@ -12,13 +12,35 @@ from tests.fixtures.recordings import payloads
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 
 
+@pytest.fixture(scope="module")
+def ray_up():
+    """One private Ray for this module's runs on the Ray backend, started once and shut down after them.
+
+    Started as a run starts it (``metis_eval.runs.ray_backend``: local-only, loopback, no
+    dashboard); a run that finds Ray up uses it and leaves it running, so these tests pay one
+    Ray start (seconds on 2 cores), not one each. Module-scoped, not session-scoped: an idle
+    private Ray still costs about 8% of a core (its agents and idle workers), which the rest of
+    the suite should not pay. The tests of Ray's own start (privacy, the driver left as it was)
+    run it in a process of their own.
+    """
+    pytest.importorskip("ray")
+    import ray
+
+    from metis_eval.runs.ray_backend import _init
+
+    started = _init(None, 2)
+    yield
+    if started:
+        ray.shutdown()
+
+
 def _payloads(run_dir: Path) -> dict[str, list]:
     """Every recording's messages, wall-clock fields removed."""
     return {path.name: payloads(path) for path in sorted((run_dir / "recordings").glob("*.mcap"))}
 
 
 @pytest.mark.parametrize("agent", ["metis", "pdm_closed"])
-def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent, shared_ray):
+def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tmp_path, agent, ray_up):
     # Three samples still draw from each scene's own noise stream and pick a medoid, at a quarter
     # of the default twelve's cost.
     options = (("steps", 2), ("num_samples", 3)) if agent == "metis" else ()
@@ -38,10 +60,11 @@ def test_scores_and_recordings_do_not_depend_on_workers_batch_size_or_backend(tm
     assert len(payload) == 2
     for name, result in results.items():
         assert [(r.scene_id, r.epdms, r.subscores, r.stages, r.digest()) for r in result.rows] == rows, name
+        assert result.config_hash == reference.config_hash and result.summary == reference.summary, name
         assert _payloads(result.run_dir) == payload, f"{name} vs {reference_name}"
 
 
-def test_walks_do_not_depend_on_workers_or_backend(tmp_path, shared_ray):
+def test_walks_do_not_depend_on_workers_or_backend(tmp_path, ray_up):
     """Walking runs share the pool and the Ray actors: the same rows and file bytes whatever runs them."""
     config = ScoreConfig(agent="straight_to_target", suite="citywalk-mini", mode="closed-loop", num_scenes=3)
     layouts = {
@@ -58,4 +81,5 @@ def test_walks_do_not_depend_on_workers_or_backend(tmp_path, shared_ray):
         assert [(r.scene_id, r.details, r.digest()) for r in result.rows] == [
             (r.scene_id, r.details, r.digest()) for r in reference.rows
         ], name
+        assert result.config_hash == reference.config_hash and result.summary == reference.summary, name
         assert {p.name: p.read_bytes() for p in sorted((result.run_dir / "recordings").glob("*.mcap"))} == files, name

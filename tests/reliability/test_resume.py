@@ -105,12 +105,14 @@ def uninterrupted(tmp_path_factory):
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
     out = tmp_path / "score"
     _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
-    finished = _in_process(*SCORE, "--out", str(out), "--format", "json")
+    left = len(_table(out)) if (out / "results.sqlite").exists() else 0
+    finished = json.loads(_in_process(*SCORE, "--out", str(out), "--format", "json").stdout)
     rows = _table(out)
     assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
     assert len(rows) == SCENES
+    assert finished["resumed_scenes"] == left  # the rows the killed run committed, taken as they were
     whole = json.loads(next((uninterrupted / "score").glob("summary-*.json")).read_text())["summary"]
-    assert json.loads(finished.stdout)["epdms"] == whole["epdms"]
+    assert {key: finished[key] for key in whole} == whole  # every figure of the summary, by type and stage too
     assert not list((out / "recordings").glob("*.part")), "a resumed run finishes every recording"
 
 
