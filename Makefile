@@ -30,8 +30,12 @@ $(STAMP): $(BASE_STAMP)
 	touch $(STAMP)
 
 # --durations=15: every run shows where the test time goes (the suite aims at 6 minutes on 2 cores).
+# Bytecode is written even where PYTHONDONTWRITEBYTECODE is set (an empty value turns it off): the
+# suite starts a few hundred Python processes (CLI runs, fork servers, workers, Ray, ranks), and
+# without `__pycache__` each compiles the project's modules again, and each pytest worker its
+# assertion-rewritten tests (docs/benchmarks.md).
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 
 # The main job, about 40 s on 2 cores after the install (docs/benchmarks.md), its first
 # table after about 15 s: the shipped Metis checkpoint, constant velocity and PDM-Closed in closed

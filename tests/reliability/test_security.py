@@ -13,6 +13,8 @@ from metis_eval.names import safe_name
 from metis_eval.recording.recorder import recording_path
 from tests.reliability import netns
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py): long, or late in the order
+
 PACKAGES = ("metis_eval", "agents", "scenarios", "metrics")
 ROOT = Path(__file__).parents[2]
 

@@ -13,6 +13,8 @@ from scenarios.mcap_io import write_scenario
 from scenarios.scenario import INSTRUCTIONS
 from scenarios.types import DRIVING_TYPES, Command, ScenarioType, SceneKind
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py): long, or late in the order
+
 FAMILIES = {"straight_highway", "curved_highway", "merge", "intersection", "t_junction", "roundabout"}
 
 

@@ -16,6 +16,8 @@ from scenarios.suites import load_suite
 from scenarios.types import SIM_DT
 from tests.scenarios import reference_reactive
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py): long, or late in the order
+
 TOLERANCE_M = 0.01
 
 

@@ -19,6 +19,8 @@ from scenarios.maps.opendrive import load_town, turn_of, xodr_path
 from scenarios.roadmap import RoadMap
 from scenarios.types import AreaLayer, ScenarioType
 
+pytestmark = pytest.mark.slow  # started first (tests/conftest.py): long, or late in the order
+
 pytest.importorskip("py123d", reason="the towns extra: pip install 'metis-eval[towns]'")
 
 SCENE_BYTES_BUDGET = 512 * 1024  # a town scene file, map crop and 12 s of traffic included

@@ -23,7 +23,10 @@ from metis_eval.runs.store import ResultStore, select_run
 from scenarios.suites import load_suite
 
 REAL = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "real"
-pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason=f"the real samples are not here ({REAL} is absent)")
+pytestmark = [
+    pytest.mark.skipif(not REAL.is_dir(), reason=f"the real samples are not here ({REAL} is absent)"),
+    pytest.mark.slow,  # started first (tests/conftest.py)
+]
 
 IMPORTS = {  # suite -> (format, sample folder, extra options)
     "real-av2": ("py123d", "av2-sensor", ["--convert", "av2-sensor"]),
