@@ -44,7 +44,12 @@ SETUP = (
     # an outside world to route toward (8.8.8.8, 169.254.169.254); nothing in the namespace answers
     " && ip route add default dev mev0"
 )
-SAMPLE_S = 0.05
+# The socket table every 0.2 s: one sample scans every process's descriptors (15 ms on an idle
+# 2-core machine, more beside a Ray), so at 0.05 s the monitor took about 28% of a core through
+# the Ray privacy check. No attempt toward the outside is that short here, as nothing answers it
+# (a TCP connect retransmits its SYN for seconds, a name lookup waits seconds for its reply), and
+# the audit hook and the kernel's packet count see even the shortest.
+SAMPLE_S = 0.2
 STARTUP_S = 60  # past the command's own limit: the namespace, the monitor and its report
 
 
