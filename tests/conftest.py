@@ -82,4 +82,6 @@ def _fork_server(_private_reference_cache):
     from metis_eval.runs import ScoreConfig
     from metis_eval.runs.pool import worker_context
 
-    worker_context([ScoreConfig(agent="constant_velocity", suite="mini", mode="closed-loop", traffic="navsim-idm")])
+    # Metis's: its workers (and the distributed tests' ranks, forked from the same server) start
+    # with the model code imported, as a Metis run's do (pytest has torch imported already).
+    worker_context([ScoreConfig(agent="metis", suite="mini", mode="closed-loop", traffic="navsim-idm")])

@@ -94,7 +94,7 @@ def test_recording_is_deterministic_apart_from_wall_clock_fields(tmp_path, close
 @pytest.mark.parametrize("name", ["constant_velocity", "human", "pdm_closed", "metis"])
 def test_rescore_reproduces_every_recorded_score(tmp_path, mini, name, mode):
     traffic = "reactive" if name == "pdm_closed" else "log"  # one agent covers reactive traffic
-    options = {"steps": 2} if name == "metis" else {}
+    options = {"steps": 2, "num_samples": 3} if name == "metis" else {}  # best-of-3: still a selection
     paths, results, _ = record(tmp_path, make_agent(name, **options), list(mini.values()), mode, traffic, batch_size=2)
     assert len(paths) == 2 and all(r.scored for r in results), [r.error for r in results]
     for path in paths:
@@ -276,7 +276,9 @@ def test_foreign_and_broken_files_give_clear_errors(tmp_path):
 
 
 def test_metis_with_video_records_predicted_frames(tmp_path, mini):
-    agent = make_agent("metis", steps=1, with_video=True, show_future=True)
+    agent = make_agent(
+        "metis", steps=1, num_samples=1, with_video=True, show_future=True
+    )  # a video per plan, not twelve
     paths, _results, _ = record(tmp_path, agent, [mini[SCENES[0]]], "closed-loop")
     _topics, messages = read_all_strict(paths[0])
     predicted = [m for m in messages if m.topic == "/camera/predicted"]

@@ -124,7 +124,8 @@ class Spy(BaseAgent):
 
 
 def test_metis_blends_consecutive_plans_only_in_closed_loop(mini):
-    spy = Spy(make_agent("metis", steps=2, consistency=0.5))
+    # Three samples (not the default twelve): blending is per round, whatever the sample count.
+    spy = Spy(make_agent("metis", steps=2, num_samples=3, consistency=0.5))
     closed = rollout(spy, mini[0], RolloutOptions(mode="closed-loop", step_scores=False))
     assert closed.scored
     blended = [round(t, 3) for t, info in spy.infos if info["blended"]]
@@ -132,6 +133,6 @@ def test_metis_blends_consecutive_plans_only_in_closed_loop(mini):
     spy.infos.clear()
     pseudo = rollout(spy, mini[0], RolloutOptions(mode="pseudo", step_scores=False))
     assert spy.infos and not any(info["blended"] for _, info in spy.infos)
-    plain = make_agent("metis", steps=2, consistency=0.0)
+    plain = make_agent("metis", steps=2, num_samples=3, consistency=0.0)
     plain = rollout(plain, mini[0], RolloutOptions(mode="pseudo", step_scores=False))
     assert pseudo.epdms == plain.epdms  # pseudo frames are planned independently, as NAVSIM plans them
