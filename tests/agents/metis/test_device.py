@@ -125,8 +125,10 @@ def test_paper_width_model_runs_a_forward_pass(paper_width_model):
 
 def test_paper_width_cached_action_only_inference_equals_the_uncached_computation(paper_width_model):
     model = paper_width_model
-    x = _float(inputs(model, batch=2))
-    noise = torch.randn(2 * 2, 8, 3, generator=torch.Generator().manual_seed(5))
+    # One observation, two samples: the batch-by-sample layout is the tiny model's check
+    # (test_flow_and_sampling.py, batch 2 x 3 samples); this one is about the paper's widths.
+    x = _float(inputs(model, batch=1))
+    noise = torch.randn(1 * 2, 8, 3, generator=torch.Generator().manual_seed(5))
     with torch.no_grad():
         full = model(x.latents, x.s_v, x.actions, x.s_a, x.ctx)[1]  # [C | F | A], nothing cached
         cached = model.action_output(model.prefill(x.latents[:, :, :1], x.ctx), x.actions, x.s_a)
