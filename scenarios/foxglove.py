@@ -179,15 +179,27 @@ def boxes_entity(
     tracks: Tracks, x: np.ndarray, y: np.ndarray, heading: np.ndarray, valid: np.ndarray, *, ns: int, lifetime_ns: int
 ) -> SceneEntity:
     """Agents at given (A,) states (rows follow ``tracks``; e.g. a simulated snapshot) as cubes."""
-    cubes = []
-    for i in np.flatnonzero(valid):
-        kind = AgentType(int(tracks.agent_type[i]))
-        cubes.append(
-            box_cube(x[i], y[i], heading[i], tracks.length[i], tracks.width[i], AGENT_HEIGHTS[kind], AGENT_COLORS[kind])
-        )
-    return SceneEntity(
-        timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns), cubes=cubes
-    )
+    entity = SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns))
+    rows = np.flatnonzero(valid)
+    half = heading[rows] / 2
+    # Whole columns at once and each cube filled in place (a recording writes this entity at every
+    # step, a scene file at every log step): the same message as box_cube's, byte for byte.
+    columns = (x[rows], y[rows], np.sin(half), np.cos(half), tracks.length[rows], tracks.width[rows])
+    for kind, *values in zip(tracks.agent_type[rows].tolist(), *(c.tolist() for c in columns), strict=True):
+        _fill_cube(entity.cubes.add(), AgentType(kind), *values)
+    return entity
+
+
+def _fill_cube(
+    cube: CubePrimitive, kind: AgentType, x: float, y: float, qz: float, qw: float, length: float, width: float
+) -> None:
+    """:func:`box_cube` of an agent, written into ``cube``, its heading's half-angle sine and cosine given."""
+    height = AGENT_HEIGHTS[kind]
+    position, orientation, size, rgba = cube.pose.position, cube.pose.orientation, cube.size, AGENT_COLORS[kind]
+    position.x, position.y, position.z = x, y, height / 2
+    orientation.x, orientation.y, orientation.z, orientation.w = 0.0, 0.0, qz, qw
+    size.x, size.y, size.z = length, width, height
+    cube.color.r, cube.color.g, cube.color.b, cube.color.a = rgba
 
 
 def cubes_entity(cubes: list[CubePrimitive], ns: int, lifetime_ns: int, entity_id: str) -> SceneEntity:
