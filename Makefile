@@ -31,9 +31,9 @@ $(STAMP): $(BASE_STAMP)
 
 # --durations=15: every run shows where the test time goes (the suite aims at 6 minutes on 2 cores).
 # Bytecode is written even where PYTHONDONTWRITEBYTECODE is set (an empty value turns it off): the
-# suite starts a few hundred Python processes (CLI runs, fork servers, workers, Ray, ranks), and
-# without `__pycache__` each compiles the project's modules again, and each pytest worker its
-# assertion-rewritten tests (docs/benchmarks.md).
+# suite starts many fresh Python processes (CLI runs, fork servers, Ray workers, training ranks),
+# and without `__pycache__` each compiles the project's modules again (about 0.1 s each), and
+# each pytest worker its assertion-rewritten tests (collection 11.9 -> 8.5 s; docs/benchmarks.md).
 test: setup
 	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=15
 

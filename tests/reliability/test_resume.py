@@ -65,6 +65,16 @@ def _table(run_dir: Path) -> list[tuple]:
         ).fetchall()
 
 
+def _committed(run_dir: Path) -> int:
+    """Rows a killed run committed: 0 where it had not yet created its store (killed in start-up)."""
+    try:
+        return len(_table(run_dir)) if (run_dir / "results.sqlite").exists() else 0
+    except sqlite3.OperationalError as err:
+        if "no such table" not in str(err):
+            raise
+        return 0
+
+
 def _kill_at(command: list[str], out: Path, scenes_done: int, delay: float) -> None:
     """Run ``command``, and kill -9 its process group ``delay`` s after ``scenes_done`` recordings finished.
 
@@ -105,7 +115,7 @@ def uninterrupted(tmp_path_factory):
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
     out = tmp_path / "score"
     _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
-    left = len(_table(out)) if (out / "results.sqlite").exists() else 0
+    left = _committed(out)
     finished = json.loads(_in_process(*SCORE, "--out", str(out), "--format", "json").stdout)
     rows = _table(out)
     assert rows == _table(uninterrupted / "score")  # nothing lost, nothing counted twice
