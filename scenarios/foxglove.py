@@ -162,11 +162,20 @@ def box_cube(
     x: float, y: float, heading: float, length: float, width: float, height: float, rgba: Sequence[float]
 ) -> CubePrimitive:
     """A box resting on the ground, centred at (x, y)."""
-    return CubePrimitive(
-        pose=yaw_pose(x, y, height / 2, heading),
-        size=Vector3(x=float(length), y=float(width), z=float(height)),
-        color=color(rgba),
+    cube = CubePrimitive()
+    half = heading / 2
+    _fill_box(
+        cube,
+        float(x),
+        float(y),
+        float(np.sin(half)),
+        float(np.cos(half)),
+        float(length),
+        float(width),
+        float(height),
+        rgba,
     )
+    return cube
 
 
 def agents_entity(tracks: Tracks, step: int, ns: int, lifetime_ns: int) -> SceneEntity:
@@ -182,20 +191,32 @@ def boxes_entity(
     entity = SceneEntity(timestamp=stamp(ns), frame_id=WORLD_FRAME, id="agents", lifetime=_duration(lifetime_ns))
     rows = np.flatnonzero(valid)
     half = heading[rows] / 2
-    # Whole columns at once and each cube filled in place (a recording writes this entity at every
-    # step, a scene file at every log step): the same message as box_cube's, byte for byte.
+    # Whole columns at once (a recording writes this entity at every step, a scene file at every
+    # log step): the same floats as box_cube's per-agent arithmetic.
     columns = (x[rows], y[rows], np.sin(half), np.cos(half), tracks.length[rows], tracks.width[rows])
-    for kind, *values in zip(tracks.agent_type[rows].tolist(), *(c.tolist() for c in columns), strict=True):
-        _fill_cube(entity.cubes.add(), AgentType(kind), *values)
+    for code, *values in zip(tracks.agent_type[rows].tolist(), *(c.tolist() for c in columns), strict=True):
+        kind = AgentType(code)
+        _fill_box(entity.cubes.add(), *values, AGENT_HEIGHTS[kind], AGENT_COLORS[kind])
     return entity
 
 
-def _fill_cube(
-    cube: CubePrimitive, kind: AgentType, x: float, y: float, qz: float, qw: float, length: float, width: float
+def _fill_box(
+    cube: CubePrimitive,
+    x: float,
+    y: float,
+    qz: float,
+    qw: float,
+    length: float,
+    width: float,
+    height: float,
+    rgba: Sequence[float],
 ) -> None:
-    """:func:`box_cube` of an agent, written into ``cube``, its heading's half-angle sine and cosine given."""
-    height = AGENT_HEIGHTS[kind]
-    position, orientation, size, rgba = cube.pose.position, cube.pose.orientation, cube.size, AGENT_COLORS[kind]
+    """A box resting on the ground at (x, y), written into ``cube``; (qz, qw) its heading's half-angle sine, cosine.
+
+    Filled in place rather than built from nested messages (a recording writes the agents'
+    boxes at every step): the same bytes, about half the time.
+    """
+    position, orientation, size = cube.pose.position, cube.pose.orientation, cube.size
     position.x, position.y, position.z = x, y, height / 2
     orientation.x, orientation.y, orientation.z, orientation.w = 0.0, 0.0, qz, qw
     size.x, size.y, size.z = length, width, height

@@ -9,16 +9,14 @@ of a 2-core machine's CPU before its first scene).
 from __future__ import annotations
 
 import json
-import os
 import random
-import signal
 import sqlite3
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.reliability.kills import kill_at
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 
@@ -75,23 +73,6 @@ def _committed(run_dir: Path) -> int:
         return 0
 
 
-def _kill_at(command: list[str], out: Path, scenes_done: int, delay: float) -> None:
-    """Run ``command``, and kill -9 its process group ``delay`` s after ``scenes_done`` recordings finished.
-
-    The kill point is counted in the run's own progress, not in seconds from the start, so it
-    falls where it was meant to (start-up, mid-scene, between scenes) however fast the machine
-    is, and no trial waits for a run that has already finished.
-    """
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    while proc.poll() is None and len(list(out.rglob("*.mcap"))) < scenes_done:
-        time.sleep(0.05)
-    if proc.poll() is None:
-        time.sleep(delay)
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-
-
 def _kill_point(trial: int, recordings: int) -> tuple[int, float]:
     """A kill point: after how many finished recordings (each count in turn), then a seeded 0-1.5 s more.
 
@@ -114,7 +95,7 @@ def uninterrupted(tmp_path_factory):
 @pytest.mark.parametrize("trial", range(5))
 def test_kill_9_of_score_then_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted, trial):
     out = tmp_path / "score"
-    _kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
+    kill_at(_cli(*SCORE, "--out", str(out)), out, *_kill_point(trial, SCENES))
     left = _committed(out)
     finished = json.loads(_in_process(*SCORE, "--out", str(out), "--format", "json").stdout)
     rows = _table(out)
@@ -131,7 +112,7 @@ def test_kill_9_of_a_leaderboard_then_resume(tmp_path, uninterrupted, trial):
     board = tmp_path / "board.toml"
     board.write_text(BOARD)
     out = tmp_path / "board"
-    _kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, BOARD_RECORDINGS))
+    kill_at(_cli("leaderboard", str(board), "--out", str(out)), out, *_kill_point(100 + trial, BOARD_RECORDINGS))
     _in_process("leaderboard", str(board), "--out", str(out))
     for entry in ("CV", "Human"):
         assert _table(out / entry) == _table(uninterrupted / "board" / entry)

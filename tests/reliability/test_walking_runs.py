@@ -7,9 +7,7 @@ hostile walkers are in ``tests/fixtures/faulty_walkers.py`` and fail on the crow
 from __future__ import annotations
 
 import json
-import os
 import random
-import signal
 import sqlite3
 import subprocess
 import sys
@@ -19,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from metis_eval.runs import Execution, ScoreConfig, run
+from tests.reliability.kills import kill_at
 
 pytestmark = pytest.mark.slow  # started first (tests/conftest.py)
 
@@ -142,18 +141,8 @@ def test_kill_9_of_a_walking_run_then_resume_matches_an_uninterrupted_run(tmp_pa
     # 0-0.5 s; a walk takes longer): a kill after a fixed 4.5 s came after the whole run on an
     # idle machine (3.8 s), and then there was nothing to resume.
     out = tmp_path / "walks"
-    proc = subprocess.Popen(
-        _cli(*SCORE, "--out", str(out), "--agent", "straight_to_target", "--mode", "closed-loop"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    while proc.poll() is None and len(list(out.glob("recordings/*.mcap"))) < 2:
-        time.sleep(0.05)
-    time.sleep(random.Random(200).uniform(0.0, 0.5))
-    assert proc.poll() is None, "the run ended before the kill"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    command = _cli(*SCORE, "--out", str(out), "--agent", "straight_to_target", "--mode", "closed-loop")
+    assert kill_at(command, out, 2, random.Random(200).uniform(0.0, 0.5)), "the run ended before the kill"
     assert len(_table(out)) < 5, "the kill left no walk to resume"
     done = _walk(out, "--agent", "straight_to_target", "--mode", "closed-loop")
     assert done.returncode == 0, done.stderr.decode()[-2000:]
