@@ -71,7 +71,9 @@ def bicycle_step(
     out[..., S.HEADING] = wrap_angle(heading + speed * np.tan(steering) / params.wheel_base * dt)
     out[..., S.VX] = speed + accel_new * dt
     out[..., S.AX] = accel_new
-    out[..., S.STEERING] = np.clip(steering + steering_rate_new * dt, -params.max_steering, params.max_steering)
+    # np.minimum/np.maximum: np.clip's values without its overhead (this runs every tracked step)
+    limit = params.max_steering
+    out[..., S.STEERING] = np.minimum(np.maximum(steering + steering_rate_new * dt, -limit), limit)
     out[..., S.STEERING_RATE] = steering_rate_new
     out[..., S.YAW_RATE] = out[..., S.VX] * np.tan(out[..., S.STEERING]) / params.wheel_base
     out[..., S.YAW_ACC] = (out[..., S.YAW_RATE] - states[..., S.YAW_RATE]) / dt
@@ -307,16 +309,18 @@ def _lateral_command(
     # Compose the horizon's affine dynamics. Each A_j is unit upper triangular with entries
     # (0,1) = a_j = v_j dt and (1,2) = b_j = v_j dt / L, so the product keeps that form plus a
     # (0,2) term; the composed matrix, input and offset are sums over the horizon of products
-    # with "everything before step j" (exclusive cumulative sums), vectorised over j.
-    j = np.arange(n)
-    vj = v[:, None] + j * dt * accel[:, None]  # (P, n)
-    aj, bj, gamma = vj * dt, vj * dt / bicycle.wheel_base, -vj * window * dt
-    b_before = _exclusive_cumsum(bj)
-    g_before = _exclusive_cumsum(gamma)
-    input2_before = _exclusive_cumsum(bj * (j * dt))
-    a_sum, b_sum, c_sum = aj.sum(axis=1), bj.sum(axis=1), (aj * b_before).sum(axis=1)
-    input1, input2, input3 = (aj * input2_before).sum(axis=1), (bj * (j * dt)).sum(axis=1), np.full_like(v, n * dt)
-    g1, g2 = (aj * g_before).sum(axis=1), gamma.sum(axis=1)
+    # with "everything before step j" (exclusive cumulative sums), vectorised over j. The three
+    # cumulative sums and the seven sums each run as one call on stacked rows: the same
+    # per-row arithmetic (bit for bit) in fewer numpy calls, as this runs every tracked step.
+    jdt = np.arange(n) * dt
+    vj = v[:, None] + jdt * accel[:, None]  # (P, n)
+    aj = vj * dt
+    bj, gamma, input2_terms = aj / bicycle.wheel_base, -vj * window * dt, aj / bicycle.wheel_base * jdt
+    b_before, g_before, input2_before = _exclusive_cumsum(np.stack([bj, gamma, input2_terms]))
+    a_sum, b_sum, c_sum, input1, input2, g1, g2 = np.stack(
+        [aj, bj, aj * b_before, aj * input2_before, input2_terms, aj * g_before, gamma]
+    ).sum(axis=2)
+    input3 = np.full_like(v, n * dt)
     error = np.stack(
         [
             x0[:, 0] + a_sum * x0[:, 1] + c_sum * x0[:, 2] + g1,
@@ -334,9 +338,9 @@ def _lateral_command(
 
 
 def _exclusive_cumsum(values: np.ndarray) -> np.ndarray:
-    """(P, n) sums of the entries before each one along the last axis (0 for the first)."""
+    """(..., n) sums of the entries before each one along the last axis (0 for the first)."""
     out = np.zeros_like(values)
-    np.cumsum(values[:, :-1], axis=1, out=out[:, 1:])
+    np.cumsum(values[..., :-1], axis=-1, out=out[..., 1:])
     return out
 
 

@@ -29,7 +29,7 @@ class PdmPath:
         steps = np.hypot(np.diff(self.points[:, 0]), np.diff(self.points[:, 1]))
         return np.concatenate([[0.0], np.cumsum(steps)])
 
-    @property
+    @functools.cached_property
     def length(self) -> float:
         """Total length in m."""
         return float(self.progress[-1])
@@ -45,19 +45,33 @@ class PdmPath:
         out[:, 2] = np.unwrap(out[:, 2])
         return out
 
+    @functools.cached_property
+    def _slopes(self) -> np.ndarray:
+        """(N, 3) d(x, y, unwrapped heading)/d(arc length) of the segment ending at each point (row 0 unused).
+
+        Computed once per path (the IDM unroll interpolates 41 times a proposal); a zero-length
+        step gives NaN or inf here, as it would computed per query.
+        """
+        x, u = self.progress, self._unwrapped
+        out = np.zeros_like(u)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[1:] = (u[1:] - u[:-1]) / (x[1:] - x[:-1])[:, None]
+        return out
+
     def interpolate(self, distances: np.ndarray) -> np.ndarray:
         """(..., 3) poses at arc lengths ``distances``, clipped to [1e-5, length].
 
         Linear interpolation as scipy's ``interp1d`` does it (left-sided search), headings
         unwrapped and then wrapped again; a NaN from a zero-length step is replaced by 0.
         """
-        d = np.clip(np.asarray(distances, dtype=np.float64), 1e-5, self.length)
+        # np.minimum/np.maximum rather than np.clip: the same values, without clip's overhead on
+        # the one to five distances of each call.
+        d = np.minimum(np.maximum(np.asarray(distances, dtype=np.float64), 1e-5), self.length)
         x = self.progress
-        hi = np.clip(np.searchsorted(x, d, side="left"), 1, len(x) - 1)
+        hi = np.minimum(np.maximum(np.searchsorted(x, d, side="left"), 1), len(x) - 1)
         lo = hi - 1
-        with np.errstate(invalid="ignore", divide="ignore"):
-            slope = (self._unwrapped[hi] - self._unwrapped[lo]) / (x[hi] - x[lo])[..., None]
-            out = slope * (d - x[lo])[..., None] + self._unwrapped[lo]
+        with np.errstate(invalid="ignore"):
+            out = self._slopes[hi] * (d - x[lo])[..., None] + self._unwrapped[lo]
         out[..., 2] = np.arctan2(np.sin(out[..., 2]), np.cos(out[..., 2]))
         out[np.isnan(out)] = 0.0
         return out

@@ -232,15 +232,22 @@ class _Unroll:
         self.poses[:, 0] = path.interpolate(self.x[0, 0])
         line = path.substring(self.x[0, 0], self.x[0, 0] + float(np.max(targets)) * NUM_STEPS * SIM_DT)
         self.corridor = line.buffer(EGO.width / 2, cap_style="square")
-        for k in range(1, PROPOSAL_STEPS + 1):
-            self._step(np.arange(n), k)
+        # The IDM's constant denominator, and slices for the rows (views, where an index array
+        # would copy): the unroll is most of a plan's time, in small numpy calls.
+        self._comfort = 2.0 * np.sqrt(idm.accel_max * idm.decel_max)
+        self._unroll(slice(0, n), range(1, PROPOSAL_STEPS + 1))
 
     def extend(self, j: int) -> None:
         """Continue proposal ``j`` alone to step 50 (the 5 s output)."""
-        for k in range(PROPOSAL_STEPS + 1, NUM_STEPS + 1):
-            self._step(np.array([j]), k)
+        self._unroll(slice(j, j + 1), range(PROPOSAL_STEPS + 1, NUM_STEPS + 1))
 
-    def _step(self, rows: np.ndarray, k: int) -> None:
+    def _unroll(self, rows: slice, steps: range) -> None:
+        # 0 / 0 and x / 0 in the IDM's terms (a zero target speed or gap) give NaN or inf, as in NAVSIM.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for k in steps:
+                self._step(rows, k)
+
+    def _step(self, rows: slice, k: int) -> None:
         if k % 2 == 0:
             self._lead_search(rows, k)
         else:
@@ -248,16 +255,15 @@ class _Unroll:
         x, v = self.x[rows, k - 1], self.v[rows, k - 1]
         lead = self.lead[rows, k]
         cfg = self.idm
-        s_star = cfg.min_gap + v * cfg.headway + v * (v - lead[:, 1]) / (2.0 * np.sqrt(cfg.accel_max * cfg.decel_max))
+        s_star = cfg.min_gap + v * cfg.headway + v * (v - lead[:, 1]) / self._comfort
         s_gap = np.maximum(lead[:, 0] - x - lead[:, 2], cfg.min_gap)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            accel = cfg.accel_max * (1.0 - (v / self.targets[rows]) ** cfg.exponent - (s_star / s_gap) ** 2)
-        accel = np.clip(accel, -cfg.decel_max, cfg.accel_max)
+        accel = cfg.accel_max * (1.0 - (v / self.targets[rows]) ** cfg.exponent - (s_star / s_gap) ** 2)
+        accel = np.minimum(np.maximum(accel, -cfg.decel_max), cfg.accel_max)  # np.clip's values, faster
         self.x[rows, k] = x + SIM_DT * v  # explicit Euler: the position uses the old speed
         self.v[rows, k] = v + SIM_DT * accel
         self.poses[rows, k] = self.path.interpolate(self.x[rows, k])
 
-    def _lead_search(self, rows: np.ndarray, k: int) -> None:
+    def _lead_search(self, rows: slice, k: int) -> None:
         """NAVSIM's leading-object search at an even step; one record is reused across proposals.
 
         The record carries over from one proposal to the next (a red or absent lead leaves the
@@ -273,11 +279,11 @@ class _Unroll:
         distances = np.full(is_ahead.shape, np.inf)
         if is_ahead.any():
             poses = self.poses[rows, k - 1]
-            states = np.concatenate([poses, np.zeros((len(rows), 8))], axis=1)
+            states = np.concatenate([poses, np.zeros((len(ego_x), 8))], axis=1)
             near = shapely.distance(ego_polygon(states)[:, None], polygons[hits][None, :])
             distances = np.where(is_ahead, near, np.inf)
         record = np.zeros(3)
-        for i, j in enumerate(rows):
+        for i, j in enumerate(range(rows.start, rows.stop)):
             if is_ahead[i].any():
                 pose = self.poses[j, k - 1]
                 n = int(hits[int(np.argmin(distances[i]))])
