@@ -13,26 +13,36 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_collection_modifyitems(config, items):
-    """Start the slow files first, and keep a file together only where it shares set-up.
+    """Start the slow files first, and keep tests together only where they share set-up.
 
     ``make test`` runs ``pytest -n 2 --dist loadgroup``: a test in the group of its file goes to
     the same worker as the rest of the file, so a module-scoped fixture (a scored run, a
-    browser, an import of the real samples) is built once; every other test is handed out on
-    its own, so one worker no longer runs a whole slow file while the other idles. The files
-    marked ``slow`` sit late alphabetically; longest first keeps both workers busy to the end.
+    browser, an import of the real samples) is built once; the tests of the session fixtures
+    in ``SHARED_SESSION_FIXTURES`` (the generated scenes: 7 s of a 2-core machine) share one
+    group across files, for the same reason; every other test is handed out on its own, so one worker no
+    longer runs a whole slow file while the other idles. The files marked ``slow`` sit late
+    alphabetically; longest first keeps both workers busy to the end.
     """
     for item in items:
-        if _shares_module_setup(item):
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+        group = _shared_setup_group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
-def _shares_module_setup(item) -> bool:
-    """Whether the test uses a fixture built once per module (or package) of tests."""
+def _shared_setup_group(item) -> str | None:
+    """The group of tests the test shares a fixture built once with (None: it shares none)."""
     info = getattr(item, "_fixtureinfo", None)
     if info is None:
-        return False
-    return any(d.scope in ("module", "package") for defs in info.name2fixturedefs.values() for d in defs)
+        return None
+    shared = [name for name in SHARED_SESSION_FIXTURES if name in info.names_closure]
+    if shared:
+        return shared[0]
+    defs = [d for ds in info.name2fixturedefs.values() for d in ds]
+    return item.module.__name__ if any(d.scope in ("module", "package") for d in defs) else None
+
+
+SHARED_SESSION_FIXTURES = ("generated_scenes",)  # built once per worker: their tests share one
 
 
 @pytest.fixture(scope="session")
@@ -83,5 +93,8 @@ def _fork_server(_private_reference_cache):
     from metis_eval.runs.pool import worker_context
 
     # Metis's: its workers (and the distributed tests' ranks, forked from the same server) start
-    # with the model code imported, as a Metis run's do (pytest has torch imported already).
-    worker_context([ScoreConfig(agent="metis", suite="mini", mode="closed-loop", traffic="navsim-idm")])
+    # with the model code imported, as a Metis run's do (pytest has torch imported already). The
+    # ranks' own imports too (FSDP, and dynamo through AdamW): six ranks would import them each,
+    # the server imports them once.
+    config = ScoreConfig(agent="metis", suite="mini", mode="closed-loop", traffic="navsim-idm")
+    worker_context([config], modules=["torch._dynamo", "torch.distributed.fsdp"])

@@ -124,16 +124,24 @@ def preload(configs: Iterable[ScoreConfig]) -> list[str]:
     return list(dict.fromkeys(modules))
 
 
-def worker_context(configs: Iterable[ScoreConfig] = ()) -> multiprocessing.context.BaseContext:
+def worker_context(
+    configs: Iterable[ScoreConfig] = (), modules: Sequence[str] = ()
+) -> multiprocessing.context.BaseContext:
     """The forkserver context, its server started (once per process) with :func:`preload` of ``configs`` imported.
 
     The server this process starts first serves every later run of the process, whatever it
     preloaded: a leaderboard starts it for all its cells at once.
+
+    Args:
+        configs: The runs whose workers the server will fork.
+        modules: Further modules for the server to import, for other processes forked from it
+            (training ranks: ``torch.distributed.fsdp``, and ``torch._dynamo``, which torch's
+            optimisers import on first use; about 2 s of a 2-core machine's CPU a process).
     """
     from multiprocessing import forkserver
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(preload(configs))
+    ctx.set_forkserver_preload(list(dict.fromkeys([*preload(configs), *modules])))
     with environment(SERVER_ENV):  # the server's environment is this process's at its start
         forkserver.ensure_running()
     return ctx

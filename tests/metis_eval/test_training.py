@@ -114,7 +114,8 @@ SMALL = dict(image_height=32, image_width=32)  # a quarter of the video tokens: 
 
 @pytest.fixture(scope="module")
 def small_samples(mini):
-    return build_training_data(mini, dataclasses.replace(SPEC, **SMALL), num_scenes=2)
+    """One scene's 8 samples: a set small enough to overfit in 200 steps (2 scenes, 16 samples: 1.3x the time)."""
+    return build_training_data(mini, dataclasses.replace(SPEC, **SMALL), num_scenes=1)
 
 
 def test_training_overfits_a_small_set(small_samples, tmp_path):
@@ -124,8 +125,8 @@ def test_training_overfits_a_small_set(small_samples, tmp_path):
     policy = train(samples, config, options, tmp_path / "run", on_progress=lambda *a: history.append(a))
     action = [m["action"] for phase, _, _, m in history if phase == "model"]
     assert len(action) == 200
-    # fresh noise and timesteps every step, so the loss cannot reach 0 this quickly; 4.6x measured
-    # (at 64 px 3.6x, in twice the time)
+    # fresh noise and timesteps every step, so the loss cannot reach 0 this quickly; 4.9x measured
+    # (4.6x on 2 scenes' 16 samples; at 64 px 3.6x, in twice the time)
     assert np.mean(action[-20:]) < np.mean(action[:20]) / 3, (np.mean(action[:20]), np.mean(action[-20:]))
     assert policy.metadata["steps"] == 200 and policy.metadata["wall_time_s"] > 0
     loaded = load_checkpoint(tmp_path / "run")
