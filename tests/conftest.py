@@ -12,16 +12,20 @@ os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # never "dummy": blank fr
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+SHARED_SESSION_FIXTURES = ("generated_scenes",)
+"""Session fixtures worth building once per run, not once per xdist worker: their tests share a group."""
+
+
 def pytest_collection_modifyitems(config, items):
     """Start the slow files first, and keep tests together only where they share set-up.
 
     ``make test`` runs ``pytest -n 2 --dist loadgroup``: a test in the group of its file goes to
     the same worker as the rest of the file, so a module-scoped fixture (a scored run, a
-    browser, an import of the real samples) is built once; the tests of the session fixtures
-    in ``SHARED_SESSION_FIXTURES`` (the generated scenes: 7 s of a 2-core machine) share one
-    group across files, for the same reason; every other test is handed out on its own, so one worker no
-    longer runs a whole slow file while the other idles. The files marked ``slow`` sit late
-    alphabetically; longest first keeps both workers busy to the end.
+    browser, an import of the real samples) is built once. The tests of a fixture in
+    ``SHARED_SESSION_FIXTURES`` (the generated scenes, 7-10 s of a 2-core machine) share one
+    group across their files, for the same reason. Every other test is handed out on its own,
+    so one worker no longer runs a whole slow file while the other idles. The files marked
+    ``slow`` sit late alphabetically; longest first keeps both workers busy to the end.
     """
     for item in items:
         group = _shared_setup_group(item)
@@ -31,7 +35,7 @@ def pytest_collection_modifyitems(config, items):
 
 
 def _shared_setup_group(item) -> str | None:
-    """The group of tests the test shares a fixture built once with (None: it shares none)."""
+    """The group of the tests this one shares a fixture built once with (None: it shares none)."""
     info = getattr(item, "_fixtureinfo", None)
     if info is None:
         return None
@@ -40,9 +44,6 @@ def _shared_setup_group(item) -> str | None:
         return shared[0]
     defs = [d for ds in info.name2fixturedefs.values() for d in ds]
     return item.module.__name__ if any(d.scope in ("module", "package") for d in defs) else None
-
-
-SHARED_SESSION_FIXTURES = ("generated_scenes",)  # built once per worker: their tests share one
 
 
 @pytest.fixture(scope="session")
@@ -94,7 +95,7 @@ def _fork_server(_private_reference_cache):
 
     # Metis's: its workers (and the distributed tests' ranks, forked from the same server) start
     # with the model code imported, as a Metis run's do (pytest has torch imported already). The
-    # ranks' own imports too (FSDP, and dynamo through AdamW): six ranks would import them each,
-    # the server imports them once.
+    # ranks' own imports too (dynamo, which AdamW imports, and FSDP): the two DDP and four FSDP
+    # ranks imported them each (1.5-2 s a rank on 2 cores); the server imports them once.
     config = ScoreConfig(agent="metis", suite="mini", mode="closed-loop", traffic="navsim-idm")
     worker_context([config], modules=["torch._dynamo", "torch.distributed.fsdp"])

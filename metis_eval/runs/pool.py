@@ -136,7 +136,7 @@ def worker_context(
         configs: The runs whose workers the server will fork.
         modules: Further modules for the server to import, for other processes forked from it
             (training ranks: ``torch.distributed.fsdp``, and ``torch._dynamo``, which torch's
-            optimisers import on first use; about 2 s of a 2-core machine's CPU a process).
+            optimisers import on first use: 1.9 s of a 2-core machine's CPU a process, measured).
     """
     from multiprocessing import forkserver
 
