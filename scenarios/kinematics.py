@@ -315,7 +315,8 @@ def _lateral_command(
     jdt = np.arange(n) * dt
     vj = v[:, None] + jdt * accel[:, None]  # (P, n)
     aj = vj * dt
-    bj, gamma, input2_terms = aj / bicycle.wheel_base, -vj * window * dt, aj / bicycle.wheel_base * jdt
+    bj, gamma = aj / bicycle.wheel_base, -vj * window * dt
+    input2_terms = bj * jdt
     b_before, g_before, input2_before = _exclusive_cumsum(np.stack([bj, gamma, input2_terms]))
     a_sum, b_sum, c_sum, input1, input2, g1, g2 = np.stack(
         [aj, bj, aj * b_before, aj * input2_before, input2_terms, aj * g_before, gamma]

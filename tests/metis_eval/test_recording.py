@@ -276,9 +276,8 @@ def test_foreign_and_broken_files_give_clear_errors(tmp_path):
 
 
 def test_metis_with_video_records_predicted_frames(tmp_path, mini):
-    agent = make_agent(
-        "metis", steps=1, num_samples=1, with_video=True, show_future=True
-    )  # a video per plan, not twelve
+    # One sample: a predicted video per plan, not twelve.
+    agent = make_agent("metis", steps=1, num_samples=1, with_video=True, show_future=True)
     paths, _results, _ = record(tmp_path, agent, [mini[SCENES[0]]], "closed-loop")
     _topics, messages = read_all_strict(paths[0])
     predicted = [m for m in messages if m.topic == "/camera/predicted"]
