@@ -1,17 +1,18 @@
 """Comfort: v2's HC (with logged history), v1's C, and v2's two-frame EC (NAVSIM_SCORING.md 3.8-3.9).
 
-Signals are Savitzky-Golay filtered exactly as NAVSIM does (scipy's ``savgol_filter`` in its
-default ``interp`` mode; even windows included), rounded to 8 decimals, and compared strictly.
+Signals are Savitzky-Golay filtered as NAVSIM does (scipy's ``savgol_filter`` in its default
+``interp`` mode, even windows included; here as its matrix, :mod:`scenarios.savgol`, which
+agrees with scipy's to 1e-12), rounded to 8 decimals, and compared strictly.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 
 from metrics.registry import METRICS, MetricInput, MetricResult, none_found
+from scenarios.savgol import savgol_operator
 from scenarios.types import EGO, SIM_DT
 
 LON_ACCEL = (-4.05, 2.40)
@@ -26,25 +27,11 @@ EC_ACCEL, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL = 0.7, 0.5, 0.1, 0.1
 EC_OVERLAP_SHIFT = 5  # steps between the two frames (0.5 s)
 
 
-@functools.lru_cache(maxsize=64)
-def _sg_operator(n: int, window: int, order: int, deriv: int) -> np.ndarray:
-    """Scipy's ``savgol_filter`` (interp mode) on length-n signals, as an (n, n) matrix.
-
-    The filter is linear, so filtering the identity gives its matrix; applying it is one
-    matrix product instead of a convolution plus edge polynomial fits per call. scipy.signal is
-    imported here, on first use: it costs 1-3 s to import, which a process that never scores
-    comfort (a run's driver, a report, a replay) should not pay; workers preload it.
-    """
-    from scipy.signal import savgol_filter
-
-    return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv, delta=SIM_DT, axis=0)
-
-
 def sg(values: np.ndarray, window: int, order: int, deriv: int = 0) -> np.ndarray:
     """Savitzky-Golay along the last axis with NAVSIM's window clamp and 8-decimal rounding."""
     n = values.shape[-1]
     window = min(window, n)
-    return np.round(values @ _sg_operator(n, window, order, deriv).T, 8)
+    return np.round(values @ savgol_operator(n, window, order, deriv, SIM_DT).T, 8)
 
 
 def unwrap_headings(headings: np.ndarray) -> np.ndarray:

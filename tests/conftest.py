@@ -84,7 +84,7 @@ def _fork_server(_private_reference_cache):
 
     A process's first run starts its fork server with what that run's workers use
     (:func:`metis_eval.runs.pool.preload`), and the server serves every later run: were a
-    worker's first run a walk, each later drive's workers would import scipy.signal and
+    worker's first run a walk, each later drive's workers would import the scorer and
     highway-env themselves (seconds each on 2 cores). A single test file run without xdist
     starts its server as a user's process does.
     """

@@ -100,10 +100,10 @@ SERVER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 def preload(configs: Iterable[ScoreConfig]) -> list[str]:
     """What the workers of runs with these configs import that the driver does not, for the fork server.
 
-    Only what the runs use: scipy.signal (comfort's filter) for driving, highway-env (through
-    the reactive drivers) where traffic reacts, which a closed-loop drive's second stage always
-    does, NAVSIM's IDM for its traffic; a walk needs neither (together 2-3 s of a 2-core
-    machine's CPU at every run's start). A built-in agent's module (with Metis, torch), never
+    Only what the runs use: the scorer and PDM-Closed for driving, highway-env (through the
+    reactive drivers) where traffic reacts, which a closed-loop drive's second stage always
+    does, NAVSIM's IDM for its traffic; a walk needs none of them (highway-env alone is about a
+    second of a 2-core machine's CPU at every run's start). A built-in agent's module (with Metis, torch), never
     another agent's (:func:`agents.registry.builtin_module`); torch where the driver has imported
     it. A module left out costs time, never correctness: each worker imports it on first use.
     """
@@ -114,7 +114,7 @@ def preload(configs: Iterable[ScoreConfig]) -> list[str]:
         modules += filter(None, [builtin_module(config.agent)])
         if config.task != "drive":
             continue
-        modules += ["metrics.scoring", "metrics.pdm.planner", "scipy.signal"]
+        modules += ["metrics.scoring", "metrics.pdm.planner"]
         if config.mode == "closed-loop" or config.traffic != "log":
             modules.append("scenarios.reactive")
         if config.traffic == "navsim-idm":

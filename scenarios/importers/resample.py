@@ -25,6 +25,7 @@ import numpy as np
 
 from scenarios.geometry import wrap_angle
 from scenarios.importers.source import SourceEgo, SourceLights, SourceTracks
+from scenarios.savgol import savgol
 from scenarios.types import EGO, SIM_DT, STATE_DIM, AgentType, LightState
 from scenarios.types import StateIndex as S
 
@@ -88,9 +89,7 @@ def _derivative(values: np.ndarray) -> np.ndarray:
         return np.zeros_like(values)
     if len(values) < SMOOTH_WINDOW:
         return np.gradient(values, SIM_DT, axis=0)
-    from scipy.signal import savgol_filter
-
-    return savgol_filter(values, SMOOTH_WINDOW, SMOOTH_ORDER, deriv=1, delta=SIM_DT, axis=0, mode="interp")
+    return savgol(values, SMOOTH_WINDOW, SMOOTH_ORDER, deriv=1, delta=SIM_DT, axis=0)
 
 
 def _to_world_frame(vx: np.ndarray, vy: np.ndarray, heading: np.ndarray) -> np.ndarray:

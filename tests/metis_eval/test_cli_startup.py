@@ -29,7 +29,7 @@ from agents.source_signature import read_factory
 
 HEAVY = ("torch", "highway_env", "scipy", "ray", "gymnasium", "numpy")
 NOT_FOR_AGENTS = ("torch", "highway_env", "scipy", "ray", "gymnasium")
-RUNS = (  # (agent, suite, mode, traffic): a walk, then drives that each need one heavy module more
+RUNS = (  # (agent, suite, mode, traffic): a walk, a drive that needs no heavy module, then one more each
     ("straight_to_target", "citywalk-mini", "closed-loop", None),
     ("constant_velocity", "mini", "pseudo", "log"),
     ("constant_velocity", "mini", "closed-loop", "log"),
@@ -278,8 +278,9 @@ def test_a_module_that_cannot_be_found_is_left_to_the_import():
 def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_workers_preload_what_they_use(tmp_path):
     """What a ``score`` or ``leaderboard`` driver imports, and what the fork server imports for its workers.
 
-    scipy.signal (comfort's filter) and highway-env (reactive traffic) are imported where they
-    are used, never by the driver. The fork server preloads what a run's workers import beyond
+    highway-env (reactive traffic) is imported where it is used, never by the driver; scipy.signal
+    by no run at all (comfort's filter is :mod:`scenarios.savgol`'s matrix, about a second of
+    CPU less for every worker process). The fork server preloads what a run's workers import beyond
     the driver (:func:`metis_eval.runs.pool.preload`), and nothing heavy they do not: each run
     below (lightest first, in one process, in-process so its imports are this process's) may
     import only what its preload names, and its preload only what the runs so far imported.
@@ -304,18 +305,18 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
             used = sorted(NEEDS[m] for m in NEEDS if m in sys.modules and m not in before)
             so_far = sorted(NEEDS[m] for m in NEEDS if m in sys.modules)
             runs.append([suite, mode, traffic, used, so_far, preload([config])])
-        print(json.dumps([driver, runs]))
+        print(json.dumps([driver, runs, "scipy.signal" in sys.modules]))
         """
     )
     proc = _python(code)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    driver, runs = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert driver == []
+    driver, runs, signal_imported = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert driver == [] and not signal_imported
     for suite, mode, traffic, used, so_far, preloaded in runs:
         heavy = [m for m in preloaded if m in ("scipy.signal", "scenarios.reactive", "scenarios.navsim_idm")]
         assert set(used) <= set(preloaded), (suite, mode, traffic, used, preloaded)
         assert set(heavy) <= set(so_far), (suite, mode, traffic, heavy, so_far)
-    assert [r[3] for r in runs] == [[], ["scipy.signal"], ["scenarios.reactive"], ["scenarios.navsim_idm"]]
+    assert [r[3] for r in runs] == [[], [], ["scenarios.reactive"], ["scenarios.navsim_idm"]]
 
 
 def test_a_runs_fork_server_preloads_a_builtin_agents_module_and_no_other():
