@@ -103,9 +103,10 @@ def preload(configs: Iterable[ScoreConfig]) -> list[str]:
     Only what the runs use: the scorer and PDM-Closed for driving, highway-env (through the
     reactive drivers) where traffic reacts, which a closed-loop drive's second stage always
     does, NAVSIM's IDM for its traffic; a walk needs none of them (highway-env alone is about a
-    second of a 2-core machine's CPU at every run's start). A built-in agent's module (with Metis, torch), never
-    another agent's (:func:`agents.registry.builtin_module`); torch where the driver has imported
-    it. A module left out costs time, never correctness: each worker imports it on first use.
+    second of a 2-core machine's CPU at every run's start). A built-in agent's module (with
+    Metis, torch), never another agent's (:func:`agents.registry.builtin_module`); torch where
+    the driver has imported it. A module left out costs time, never correctness: each worker
+    imports it on first use.
     """
     from agents.registry import builtin_module
 

@@ -279,8 +279,8 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
     """What a ``score`` or ``leaderboard`` driver imports, and what the fork server imports for its workers.
 
     highway-env (reactive traffic) is imported where it is used, never by the driver; scipy.signal
-    by no run at all (comfort's filter is :mod:`scenarios.savgol`'s matrix, about a second of
-    CPU less for every worker process). The fork server preloads what a run's workers import beyond
+    by no run at all (comfort's filter is :mod:`scenarios.savgol`'s matrix, about a second of CPU
+    less for every worker process). The fork server preloads what a run's workers import beyond
     the driver (:func:`metis_eval.runs.pool.preload`), and nothing heavy they do not: each run
     below (lightest first, in one process, in-process so its imports are this process's) may
     import only what its preload names, and its preload only what the runs so far imported.
@@ -293,7 +293,6 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
         from metis_eval.runs import Execution, ScoreConfig, run
         from metis_eval.runs.pool import preload
         NEEDS = {{  # a module a run imported -> what its preload must name for it
-            "scipy.signal": "scipy.signal",
             "highway_env": "scenarios.reactive",
             "scenarios.navsim_idm": "scenarios.navsim_idm",
         }}
@@ -313,7 +312,7 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
     driver, runs, signal_imported = json.loads(proc.stdout.strip().splitlines()[-1])
     assert driver == [] and not signal_imported
     for suite, mode, traffic, used, so_far, preloaded in runs:
-        heavy = [m for m in preloaded if m in ("scipy.signal", "scenarios.reactive", "scenarios.navsim_idm")]
+        heavy = [m for m in preloaded if m in ("scenarios.reactive", "scenarios.navsim_idm")]
         assert set(used) <= set(preloaded), (suite, mode, traffic, used, preloaded)
         assert set(heavy) <= set(so_far), (suite, mode, traffic, heavy, so_far)
     assert [r[3] for r in runs] == [[], [], ["scenarios.reactive"], ["scenarios.navsim_idm"]]
