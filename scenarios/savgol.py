@@ -6,12 +6,13 @@ the polynomial fitted to the first and last window, as scipy's ``interp`` mode d
 windows included, whose fit is evaluated half a sample after the centre row, as scipy does).
 Applying it is one matrix product.
 
-Why not ``scipy.signal.savgol_filter`` itself: importing ``scipy.signal`` costs about a second
-of a 2-core machine's CPU (it imports ``scipy.stats``, ``scipy.interpolate`` and wraps every
-function for other array libraries), paid by every worker process a run starts and every Ray
-actor, for a filter that scoring builds from a few small least-squares fits. The matrices agree
-with scipy's to 1e-12 relative on every length and filter the project uses
-(``tests/scenarios/test_savgol.py``), and NAVSIM's comfort rounds the filtered signals to 8 decimals.
+Why not ``scipy.signal.savgol_filter`` itself: importing ``scipy.signal`` costs 0.5-1 s of
+a 2-core machine's CPU (it imports ``scipy.stats``, ``scipy.interpolate`` and wraps every
+function for other array libraries), paid by every process that starts a run's workers (its
+fork server) and every Ray actor, for a filter that scoring builds from a few small
+least-squares fits. The matrices agree with scipy's to 1e-12 relative on every length and
+filter the project uses (``tests/scenarios/test_savgol.py``), and NAVSIM's comfort rounds the
+filtered signals to 8 decimals.
 """
 
 from __future__ import annotations

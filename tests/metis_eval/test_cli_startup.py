@@ -279,8 +279,8 @@ def test_a_runs_driver_imports_neither_scipy_signal_nor_highway_env_and_its_work
     """What a ``score`` or ``leaderboard`` driver imports, and what the fork server imports for its workers.
 
     highway-env (reactive traffic) is imported where it is used, never by the driver; scipy.signal
-    by no run at all (comfort's filter is :mod:`scenarios.savgol`'s matrix, about a second of CPU
-    less for every worker process). The fork server preloads what a run's workers import beyond
+    by no run at all (comfort's filter is :mod:`scenarios.savgol`'s matrix, 0.5-1 s of CPU
+    less for every fork server). The fork server preloads what a run's workers import beyond
     the driver (:func:`metis_eval.runs.pool.preload`), and nothing heavy they do not: each run
     below (lightest first, in one process, in-process so its imports are this process's) may
     import only what its preload names, and its preload only what the runs so far imported.
