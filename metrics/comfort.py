@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from metrics.registry import METRICS, MetricInput, MetricResult, none_found
-from scenarios.savgol import savgol_operator
+from scenarios.savgol import savgol
 from scenarios.types import EGO, SIM_DT
 
 LON_ACCEL = (-4.05, 2.40)
@@ -29,9 +29,7 @@ EC_OVERLAP_SHIFT = 5  # steps between the two frames (0.5 s)
 
 def sg(values: np.ndarray, window: int, order: int, deriv: int = 0) -> np.ndarray:
     """Savitzky-Golay along the last axis with NAVSIM's window clamp and 8-decimal rounding."""
-    n = values.shape[-1]
-    window = min(window, n)
-    return np.round(values @ savgol_operator(n, window, order, deriv, SIM_DT).T, 8)
+    return np.round(savgol(values, min(window, values.shape[-1]), order, deriv, SIM_DT), 8)
 
 
 def unwrap_headings(headings: np.ndarray) -> np.ndarray:
@@ -56,11 +54,12 @@ def hc_signals(states: np.ndarray) -> dict[str, np.ndarray]:
     ax, ay, yaw_rate, yaw_acc = states[..., 5], states[..., 6], states[..., 9], states[..., 10]
     center_ax = ax + d * yaw_rate**2 + d * yaw_acc
     heading = unwrap_headings(states[..., 2])
+    lon_accel = sg(center_ax, 8, 2)  # smoothed once: the longitudinal jerk is its derivative
     return {
-        "lon_accel": sg(center_ax, 8, 2),
+        "lon_accel": lon_accel,
         "lat_accel": sg(ay, 8, 2),
         "jerk": sg(sg(np.hypot(ax, ay), 8, 2), 15, 2, deriv=1),
-        "lon_jerk": sg(sg(center_ax, 8, 2), 15, 2, deriv=1),
+        "lon_jerk": sg(lon_accel, 15, 2, deriv=1),
         "yaw_accel": sg(heading, 5, 3, deriv=2),
         "yaw_rate": sg(heading, 5, 2, deriv=1),
     }
