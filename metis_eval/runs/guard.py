@@ -1,13 +1,21 @@
-"""One process per run directory: an exclusive ``flock`` on ``<run_dir>/.lock``.
+"""One process per run directory: an exclusive POSIX record lock on ``<run_dir>/.lock``.
 
 The kernel drops the lock when its holder dies, so a ``kill -9`` never leaves a stale lock, and
 the file names the holder's process id for the error a second process gets. The lock is
 re-entrant within a process (the CLI takes it before its heavy imports, then the run takes it
 again), and this module imports nothing heavy, so a second process is refused at once.
+
+A record lock (``lockf``), not ``flock``: a ``flock`` belongs to the open file, which every
+``fork`` shares, so a child the run was starting when it was killed (between ``vfork`` and
+``exec`` of a subprocess, the fork server's included) held the lock for some milliseconds after
+the run itself had been reaped, and a resume started at once was refused. A record lock belongs
+to the process alone. Its one hazard is that closing *any* descriptor of the file drops it, so a
+process opens the file once (:data:`_HELD`, keyed by the directory's inode, not its spelling).
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 from pathlib import Path
@@ -15,7 +23,7 @@ from pathlib import Path
 from metis_eval.names import safe_name
 
 LOCK_NAME = ".lock"
-_HELD: dict[Path, list[int]] = {}  # resolved run directory -> [file descriptor, depth]
+_HELD: dict[tuple[int, int], list[int]] = {}  # the run directory's (device, inode) -> [file descriptor, depth]
 
 
 class RunLockedError(RuntimeError):
@@ -34,21 +42,25 @@ class RunLock:
 
     def __init__(self, run_dir: str | os.PathLike) -> None:
         self.run_dir = Path(run_dir)
-        self._key: Path | None = None
+        self._key: tuple[int, int] | None = None
         self._created = False  # this lock made the directory
 
     def __enter__(self) -> RunLock:
         self._created = not self.run_dir.exists()
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        key = self.run_dir.resolve()
-        if key in _HELD:  # this process holds it already (flock would refuse a second descriptor)
+        stat = self.run_dir.stat()
+        key = (stat.st_dev, stat.st_ino)
+        if key in _HELD:  # this process holds it already (closing a second descriptor would drop the lock)
             _HELD[key][1] += 1
             self._key = key
             return self
         fd = os.open(self.run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EACCES, errno.EAGAIN):  # held elsewhere is one of these two
+                os.close(fd)
+                raise
             holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
             os.close(fd)
             raise RunLockedError(
@@ -72,7 +84,7 @@ class RunLock:
             if self._created and [p.name for p in self.run_dir.iterdir()] == [LOCK_NAME]:
                 (self.run_dir / LOCK_NAME).unlink()  # refused before anything was written: leave no trace
                 self.run_dir.rmdir()
-            fcntl.flock(held[0], fcntl.LOCK_UN)
+            fcntl.lockf(held[0], fcntl.LOCK_UN)
             os.close(held[0])
 
 

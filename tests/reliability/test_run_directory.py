@@ -76,6 +76,49 @@ def test_a_second_process_on_a_run_directory_fails_at_once_naming_the_holder(tmp
     assert again.wait(timeout=120) == 0
 
 
+HOLD_AND_FORK = """
+import os, sys, time
+from metis_eval.runs.guard import RunLock
+with RunLock(sys.argv[1]):
+    child = os.fork()
+    if child == 0:  # what a run was starting when it was killed (a subprocess before its exec)
+        time.sleep(120)
+        os._exit(0)
+    print(child, flush=True)
+    time.sleep(120)
+"""
+
+
+def test_the_lock_dies_with_its_holder_while_a_child_it_forked_lives_on(tmp_path):
+    from metis_eval.runs.guard import RunLock
+
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_AND_FORK, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    child = int(holder.stdout.readline())
+    try:
+        holder.kill()
+        holder.wait()
+        os.kill(child, 0)  # the fork still lives (this raises if it does not)
+        with RunLock(tmp_path):  # a resume started at once is not refused
+            assert (tmp_path / ".lock").is_file()
+    finally:
+        os.kill(child, signal.SIGKILL)
+
+
+def test_the_lock_is_held_once_per_process_however_the_directory_is_spelled(tmp_path):
+    from metis_eval.runs.guard import RunLock
+
+    run_dir, link = tmp_path / "run", tmp_path / "link"
+    run_dir.mkdir()
+    link.symlink_to(run_dir)
+    probe = f"from metis_eval.runs.guard import RunLock\nwith RunLock({str(run_dir)!r}): pass"
+    with RunLock(run_dir):
+        with RunLock(link / "."):  # re-entered, not a second descriptor (closing one would drop the lock)
+            pass
+        refused = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+        assert refused.returncode != 0 and f"pid {os.getpid()}" in refused.stderr, refused.stderr
+    assert subprocess.run([sys.executable, "-c", probe]).returncode == 0  # released at the outer exit
+
+
 def test_each_scene_is_committed_as_it_finishes_not_at_the_end_of_its_chunk(tmp_path):
     run = hold(tmp_path)
     try:
