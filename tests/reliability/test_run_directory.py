@@ -102,6 +102,7 @@ def test_the_lock_dies_with_its_holder_while_a_child_it_forked_lives_on(tmp_path
             assert (tmp_path / ".lock").is_file()
     finally:
         os.kill(child, signal.SIGKILL)
+        holder.stdout.close()
 
 
 def test_the_lock_is_held_once_per_process_however_the_directory_is_spelled(tmp_path):
